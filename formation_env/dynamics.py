@@ -30,8 +30,8 @@ and loops over rows in compiled code, never over agents in Python.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numba
 import numpy as np

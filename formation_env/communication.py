@@ -1,0 +1,85 @@
+"""One-way leader broadcast, eq. 8: w_L = [xi_L (13), v_hat_L (3)] (16 numbers) every control step.
+
+Only the leader transmits; followers never send anything. Each follower keeps the last message it received. With
+the defaults every follower receives every message at once (age 0). Optional, off by default:
+
+* ``delay_steps`` d: a message broadcast at step k arrives at step k + d, so a fresh arrival has age d;
+* ``loss_probability`` p: each follower independently misses each arriving message with probability p (drawn
+  from the env's generator); a follower that misses it keeps its previous message, whose age grows by 1.
+
+The message age (steps since the held message was broadcast) is part of the follower's observation. At reset the
+channel is primed with the initial broadcast, as if the hovering team had been broadcasting before t = 0, so
+every follower starts with a message of age d.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from formation_env.dynamics import STATE_DIM
+
+MESSAGE_DIM = STATE_DIM + 3
+
+
+@dataclass(frozen=True)
+class CommConfig:
+    """Broadcast channel settings.
+
+    Attributes:
+        loss_probability: probability in [0, 1] that a follower misses an arriving message.
+        delay_steps: fixed transport delay d in control steps (>= 0).
+    """
+
+    loss_probability: float = 0.0
+    delay_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.loss_probability) and 0.0 <= self.loss_probability <= 1.0):
+            raise ValueError(f"CommConfig.loss_probability must be in [0, 1], got {self.loss_probability!r}")
+        if int(self.delay_steps) != self.delay_steps or self.delay_steps < 0:
+            raise ValueError(f"CommConfig.delay_steps must be an integer >= 0, got {self.delay_steps!r}")
+
+
+def broadcast_message(leader_state: np.ndarray, v_hat_L: np.ndarray) -> np.ndarray:
+    """w_L of eq. 8: the leader's state and its current reference velocity, shape (16,)."""
+    return np.concatenate([leader_state, v_hat_L])
+
+
+class BroadcastChannel:
+    """The leader -> followers channel. Holds, per follower, the last received message and its age."""
+
+    def __init__(self, n_followers: int, config: CommConfig) -> None:
+        self.n_followers = n_followers
+        self.config = config
+        self._history = np.zeros((config.delay_steps + 1, MESSAGE_DIM))
+        self._head = 0
+        self.received = np.zeros((n_followers, MESSAGE_DIM))
+        self.age = np.zeros(n_followers)
+
+    def reset(self, message: np.ndarray) -> None:
+        """Prime the channel with the initial broadcast (see module docstring)."""
+        self._history[:] = message
+        self._head = 0
+        self.received[:] = message
+        self.age[:] = self.config.delay_steps
+
+    def transmit(self, message: np.ndarray, rng: np.random.Generator) -> None:
+        """Broadcast ``message`` at the current step and deliver what arrives now to each follower."""
+        delay = self.config.delay_steps
+        if delay == 0:
+            arriving = message
+        else:
+            self._head = (self._head + 1) % (delay + 1)
+            self._history[self._head] = message
+            arriving = self._history[(self._head + 1) % (delay + 1)]  # broadcast `delay` steps ago
+        p = self.config.loss_probability
+        if p <= 0.0:
+            self.received[:] = arriving
+            self.age[:] = delay
+            return
+        got = rng.random(self.n_followers) >= p
+        self.received[got] = arriving
+        self.age[got] = delay
+        self.age[~got] += 1.0

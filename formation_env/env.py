@@ -1,0 +1,308 @@
+"""The PettingZoo ``ParallelEnv``: glue between dynamics, sensing, communication, observations and rewards.
+
+## Description
+M + 1 quadrotors (eq. 1) fly a leader-follower formation (Dias et al., "Decentralized Formation Control for Multiple
+Quadrotors under Unidirectional Communication Constraints"). Only the leader knows the reference velocity v_hat_L
+(eq. 19); it broadcasts w_L = [xi_L, v_hat_L] one way (eq. 8). Every agent senses range and body-frame bearing to
+its neighbours inside the radius r (eqs. 5-6). Followers must hold their offsets chi_hat_{F_i L} (eq. 7).
+
+## Agents
+``leader``, ``follower_1`` ... ``follower_M``. The team ends together: ``agents`` equals ``possible_agents``
+until the episode ends, then is empty.
+
+## Action space
+``Box(-1, 1, (4,), float32)`` per agent: normalised [thrust, tau_x, tau_y, tau_z], mapped into U of eq. 4
+(``formation_env.actions``); 0 = hover. Finite values outside the box are clipped (``info["action_clipped"]``);
+NaN/inf, a wrong shape or a non-numeric dtype raise ``ValueError`` naming the agent, and leave the env unchanged.
+
+## Observation space
+Flat float32 ``Box`` per agent with a named layout (``env.observation_layout(agent)``, see
+``formation_env.observations``). All followers share one space.
+
+## Rewards
+The negative of each agent's own stage cost (eqs. 12, 17) at the state reached, plus penalties for leaving the
+leader's radius and for exceeding v_max (``formation_env.rewards``).
+
+## Episode end
+Terminated (all agents) when a quad tilts past ``scenario.max_tilt_deg``, two quads come closer than
+``scenario.collision_distance``, the state is not finite, or (option) a follower is disconnected; truncated at
+``max_cycles`` steps. ``info["termination_reason"]`` says which.
+
+## Arguments
+``parallel_env(scenario="paper-2", max_cycles=None, render_mode=None, **options)``: ``scenario`` is a built-in
+name or a ``Scenario``; ``max_cycles`` defaults to ``scenario.max_cycles`` (800 steps = 40 s); ``options`` are the
+fields of ``EnvConfig`` (unknown names are rejected). ``reset(seed=..., options={"initial_states": (M+1, 13)})``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from formation_env import actions as act
+from formation_env import dynamics, sensing
+from formation_env.communication import BroadcastChannel
+from formation_env.config import EnvConfig
+from formation_env.observations import ObservationBuilder, ObservationLayout
+from formation_env.rewards import input_scale, stage_costs
+from formation_env.scenarios import Scenario, make_scenario
+from formation_env.termination import DISCONNECTED, termination_reason
+
+LEADER = "leader"
+RESET_OPTIONS = ("initial_states",)
+
+
+class FormationParallelEnv(ParallelEnv):
+    """Decentralised leader-follower quadrotor formation (see the module docstring for the full description)."""
+
+    metadata = {"name": "formation_v0", "render_modes": ["human", "rgb_array"], "render_fps": 20,
+                "is_parallelizable": True}
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper-2",
+        max_cycles: int | None = None,
+        render_mode: str | None = None,
+        **options: Any,
+    ) -> None:
+        self.config = EnvConfig.from_options(options)
+        self.scenario = make_scenario(scenario)
+        self.max_cycles = int(self.scenario.max_cycles if max_cycles is None else max_cycles)
+        if self.max_cycles < 1:
+            raise ValueError(f"max_cycles must be >= 1, got {max_cycles!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        sc = self.scenario
+        self.n_followers = sc.n_followers
+        self.possible_agents = [LEADER] + [f"follower_{i}" for i in range(1, self.n_followers + 1)]
+        self.agents: list[str] = []
+        self._params = sc.all_params()
+        self._packed_params = dynamics.pack_params(self._params)
+        self._limits = act.pack_limits(self._params)
+        self._u_hover = np.array([[p.hover_thrust, 0.0, 0.0, 0.0] for p in self._params])
+        self._u_scale = np.stack([input_scale(p) for p in self._params])
+        self._v_max = np.array([p.v_max for p in self._params])
+        self._weights = self.config.cost_weights.packed()
+        self._chi_hat_FL = sc.chi_hat_FL_array
+        self._obs = ObservationBuilder(self.n_followers, sc.horizon, self.config.include_position, sc.chi_hat_FL_array)
+        self._noise = self.config.sensing_noise
+        self._channel = BroadcastChannel(self.n_followers, self.config.comm)
+        self._v_hat_table = sc.reference_table(self.max_cycles + sc.horizon + 1)
+        self._action_spaces = {a: spaces.Box(-1.0, 1.0, (act.ACTION_DIM,), np.float32) for a in self.possible_agents}
+        leader_space, follower_space = self._obs.leader.space(), self._obs.follower.space()
+        self._observation_spaces = {a: follower_space for a in self.possible_agents[1:]}
+        self._observation_spaces[LEADER] = leader_space
+        n_state = (self.n_followers + 1) * dynamics.STATE_DIM + 4
+        self.state_space = spaces.Box(-np.inf, np.inf, (n_state,), np.float32)
+        self._rng: np.random.Generator | None = None
+        self._states = np.zeros((self.n_followers + 1, dynamics.STATE_DIM))
+        self._k = 0
+        self._renderer = None
+
+    # ------------------------------------------------------------------ spaces and helpers
+
+    @functools.cache  # noqa: B019 - PettingZoo convention; spaces never change
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[self._check_agent(agent)]
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_spaces[self._check_agent(agent)]
+
+    def observation_layout(self, agent: str) -> ObservationLayout:
+        """The named layout (``.slices``, ``.get(obs, name)``) of ``agent``'s observation."""
+        return self._obs.leader if self._check_agent(agent) == LEADER else self._obs.follower
+
+    def agent_index(self, agent: str) -> int:
+        """0 for the leader, i for ``follower_i``."""
+        return self.possible_agents.index(self._check_agent(agent))
+
+    def agent_params(self, agent: str) -> dynamics.QuadrotorParams:
+        """The ``QuadrotorParams`` of ``agent``."""
+        return self._params[self.agent_index(agent)]
+
+    def action_to_input(self, agent: str, action: np.ndarray) -> np.ndarray:
+        """Physical input [T, tau_x, tau_y, tau_z] that ``agent``'s normalised action commands (eq. 4)."""
+        return act.action_to_input(np.clip(action, -1.0, 1.0), self.agent_params(agent))
+
+    def input_to_action(self, agent: str, u: np.ndarray) -> np.ndarray:
+        """Normalised float32 action of ``agent`` for the physical input ``u`` (projected into the box)."""
+        return act.input_to_action(u, self.agent_params(agent))
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset [s]."""
+        return self._k * self.scenario.delta
+
+    def _check_agent(self, agent: str) -> str:
+        if agent not in self._action_spaces:
+            raise ValueError(f"unknown agent {agent!r}; agents: {self.possible_agents}")
+        return agent
+
+    # ------------------------------------------------------------------ reset / step
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None or self._rng is None:
+            self._rng, _ = seeding.np_random(seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; valid: {list(RESET_OPTIONS)}")
+        if options.get("initial_states") is not None:
+            states = self._validated_initial_states(options["initial_states"])
+        else:
+            states = self.scenario.sample_initial_states(self._rng)
+        self._states = states
+        self._k = 0
+        self._channel.reset(np.concatenate([states[0], self._v_hat_table[0]]))
+        self.agents = self.possible_agents[:]
+        if self._renderer is not None:
+            self._renderer.reset()
+        zero_u = self._u_hover
+        observations, _, infos, _ = self._observe(zero_u, np.zeros(len(self.possible_agents), dtype=bool))
+        if self.render_mode == "human":
+            self.render()
+        return observations, infos
+
+    def step(self, actions: dict[str, np.ndarray]):
+        if not self.agents:
+            if self._rng is None:
+                raise RuntimeError("step() called before reset(); call env.reset() first")
+            raise RuntimeError("step() called after the episode ended (agents is empty); call env.reset()")
+        action_rows, clipped = self._validated_actions(actions)
+        u = np.empty_like(action_rows)
+        act._action_to_input_rows(action_rows, self._limits, u)
+        new_states = np.empty_like(self._states)
+        dynamics._step_batch(self._states, u, self._packed_params, self.scenario.delta, dynamics.RK4_SUBSTEPS,
+                             new_states)
+        self._states = new_states
+        self._k += 1
+        self._channel.transmit(np.concatenate([new_states[0], self._v_hat_table[self._k]]), self._rng)
+        observations, rewards, infos, reason = self._observe(u, clipped)
+        terminated = bool(reason)
+        truncated = (not terminated) and self._k >= self.max_cycles
+        terminations = dict.fromkeys(self.agents, terminated)
+        truncations = dict.fromkeys(self.agents, truncated)
+        if terminated or truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _observe(self, u: np.ndarray, clipped: np.ndarray):
+        """Sense, build observations, rewards and infos at the current state."""
+        m = self.n_followers
+        states = self._states
+        reason = termination_reason(states, self.scenario.max_tilt_deg, self.scenario.collision_distance)
+        if reason == "non_finite_state":
+            states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
+        chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
+        sensing.relative_geometry(states, chi_LF, chi_FL, dist)
+        visible = dist <= self.scenario.sensing_radius
+        d_L, beta_L = sensing.measure(chi_LF, dist, visible, self._noise, self._rng)
+        d_F, beta_F = sensing.measure(chi_FL, dist, visible, self._noise, self._rng)
+        window = self._v_hat_table[self._k : self._k + self.scenario.horizon + 1]
+        ch = self._channel
+        leader_obs, follower_obs = self._obs.build(states, window, d_F, beta_F, d_L, beta_L, visible, ch.received,
+                                                   ch.age)
+        n = m + 1
+        cost, form, vel, att, speed = (np.empty(n) for _ in range(5))
+        stage_costs(states, u, self._u_hover, self._u_scale, self._v_max, window[0], self._chi_hat_FL,
+                    chi_LF, chi_FL, visible, self._weights, cost, form, vel, att, speed)
+        if not reason and self.config.terminate_on_disconnect and not visible.all():
+            reason = DISCONNECTED
+        agents = self.possible_agents
+        observations = {LEADER: leader_obs, **dict(zip(agents[1:], follower_obs))}
+        rewards = dict(zip(agents, (-cost).tolist()))
+        connected = [bool(visible.all()), *visible.tolist()]
+        ages = [0.0, *ch.age.tolist()]
+        violation = np.maximum(speed - self._v_max, 0.0).tolist()
+        infos = {
+            a: {
+                "formation_error": f, "velocity_error": v, "attitude_error": e, "connected": c, "speed": s,
+                "speed_violation": sv, "action_clipped": cl, "message_age": age, "termination_reason": reason,
+            }
+            for a, f, v, e, c, s, sv, cl, age in zip(agents, form.tolist(), vel.tolist(), att.tolist(), connected,
+                                                      speed.tolist(), violation, clipped.tolist(), ages)
+        }
+        return observations, rewards, infos, reason
+
+    def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        if len(actions) != len(self.agents) or any(a not in actions for a in self.agents):
+            missing = [a for a in self.agents if a not in actions]
+            unknown = [a for a in actions if a not in self.agents]
+            raise ValueError(f"actions must cover exactly the live agents {self.agents}; "
+                             f"missing {missing}, unknown {unknown}")
+        rows = np.empty((len(self.agents), act.ACTION_DIM))
+        for i, agent in enumerate(self.agents):
+            a = actions[agent]
+            if not isinstance(a, np.ndarray):
+                a = np.asarray(a)
+            if a.shape != (act.ACTION_DIM,):
+                raise ValueError(f"action of {agent!r} must have shape (4,), got {a.shape}")
+            if a.dtype.kind not in "fiu":
+                raise ValueError(f"action of {agent!r} must be real numbers, got dtype {a.dtype}")
+            rows[i] = a
+        if not np.isfinite(rows).all():
+            bad = [agent for agent, r in zip(self.agents, rows) if not np.isfinite(r).all()]
+            raise ValueError(f"action of {bad[0]!r} is not finite: {actions[bad[0]]!r}")
+        clipped_rows = np.clip(rows, -1.0, 1.0)
+        clipped = (clipped_rows != rows).any(axis=1)
+        return clipped_rows, clipped
+
+    def _validated_initial_states(self, initial_states: Any) -> np.ndarray:
+        states = np.array(initial_states, dtype=np.float64)
+        shape = (self.n_followers + 1, dynamics.STATE_DIM)
+        if states.shape != shape:
+            raise ValueError(f"reset option initial_states must have shape {shape}, got {states.shape}")
+        if not np.isfinite(states).all():
+            raise ValueError("reset option initial_states contains non-finite values")
+        norms = np.linalg.norm(states[:, dynamics.QUAT], axis=1)
+        if np.any(np.abs(norms - 1.0) > 1e-6):
+            agent = self.possible_agents[int(np.argmax(np.abs(norms - 1.0)))]
+            raise ValueError(f"reset option initial_states: quaternion of {agent!r} is not unit (norm {norms})")
+        states[:, dynamics.QUAT] /= norms[:, None]
+        return states
+
+    # ------------------------------------------------------------------ global state, rendering
+
+    def state(self) -> np.ndarray:
+        """Global state for centralised critics: all states (M+1)x13, v_hat_L now (3), time [s] (1); float32."""
+        return np.concatenate([self._states.ravel(), self._v_hat_table[self._k], [self.time]]).astype(np.float32)
+
+    def positions(self) -> np.ndarray:
+        """True positions (M + 1, 3) [m] (for plotting and evaluation; not part of any observation)."""
+        return self._states[:, 0:3].copy()
+
+    def true_states(self) -> np.ndarray:
+        """True states (M + 1, 13) (for plotting and evaluation; not part of any observation)."""
+        return self._states.copy()
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            import gymnasium
+
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self._renderer is None:
+            from formation_env.rendering import FormationRenderer
+
+            self._renderer = FormationRenderer(self.render_mode, self.scenario.sensing_radius, self.n_followers,
+                                               fps=self.metadata["render_fps"])
+        positions = self._states[:, 0:3]
+        slots = positions[0] - self.scenario.chi_hat_FL_array
+        dist = np.linalg.norm(positions[1:] - positions[0], axis=1)
+        return self._renderer.render(positions, slots, self.time, dist <= self.scenario.sensing_radius)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,212 @@
+"""Rewards: the negative of each agent's own NMPC stage cost (eqs. 9, 12, 17), plus two constraint penalties.
+
+Errors (eq. 9), evaluated at the state reached by the step, with R_hat = I (section 5):
+
+* follower i: e_{F_i L} = chi_hat_{F_i L} - chi_{F_i L} (body frame, eq. 9b), e_{v F_i} = R_{F_i}^T (v_hat_L - v_{F_i})
+  (the broadcast reference and the follower's velocity, both in its body frame, eq. 9b), e_R = 1/2 tr(I - R);
+* leader: e_{LF} = sum over followers in N_L of (chi_hat_{L F_i} - chi_{L F_i}) (eq. 9a, as printed: errors of
+  opposite followers cancel; ``leader_error_mode="sum_of_squares"`` uses sum_i ||.||^2_{Q_F} instead),
+  e_{vL} = v_hat_L - v_L (inertial), e_R as above.
+
+Stage cost (eqs. 12a-c, 17a-c), weighted norms squared, ||e||_Q = e^T Q e:
+
+    c = ||e_formation||_{Q_F} + ||e_v||_{Q_V} + ||e_u||_{Q_R} + Q_A e_R^2
+
+with the input term on the dimensionless deviation from hover e_u = (u - u_hover) / u_scale,
+u_hover = [m g, 0, 0, 0], u_scale = [m g, a_l m g / 4, a_l m g / 4, tau_z_max] (the paper's ||u||_{Q_R} would
+penalise the hover thrust itself and bias every controller downwards). Penalties added to the cost:
+
+* ``disconnect_penalty`` per step for a follower outside the leader's radius r (charged to that follower and, once
+  per such follower, to the leader);
+* ``speed_penalty * max(0, ||v|| - v_max) / v_max`` for exceeding the speed limit of eq. 3.
+
+Scale: at the start (followers 0.25 m off their slots, at rest) a follower's reward is about -0.6 per step; in
+formation it is about -1e-3 per step; a disconnected step costs 10.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numba
+import numpy as np
+
+from formation_env.dynamics import QuadrotorParams
+
+LEADER_ERROR_MODES = ("sum", "sum_of_squares")
+
+
+def _vec(value: Sequence[float] | float, n: int, name: str) -> tuple[float, ...]:
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,))
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"CostWeights.{name} must be finite and >= 0, got {value!r}")
+    return tuple(float(a) for a in arr)
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the stage and terminal costs (eqs. 12, 17), shared by the env's reward and the NMPC.
+
+    The paper gives no values; these are ours, tuned in closed loop with the NMPC baselines.
+
+    Attributes:
+        q_F: diagonal of Q_F on the formation error [1/m^2] (3 values or one scalar).
+        q_V: diagonal of Q_V on the velocity error [s^2/m^2].
+        q_R: diagonal of Q_R on the dimensionless input deviation e_u (4 values).
+        q_A: scalar Q_A on the attitude error e_R.
+        q_N: diagonal of the terminal weight Q_N on the velocity error at k + N (NMPC only) [s^2/m^2].
+        leader_error_mode: "sum" (eq. 9a as printed) or "sum_of_squares" (per-follower squared norms).
+        disconnect_penalty: cost per step of a follower outside the leader's sensing radius.
+        speed_penalty: cost per step per unit of relative speed excess (||v|| - v_max) / v_max.
+    """
+
+    q_F: tuple[float, ...] | float = 10.0
+    q_V: tuple[float, ...] | float = 10.0
+    q_R: tuple[float, ...] | float = 0.1
+    q_A: float = 1.0
+    q_N: tuple[float, ...] | float = 10.0
+    leader_error_mode: str = "sum"
+    disconnect_penalty: float = 10.0
+    speed_penalty: float = 5.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q_F", _vec(self.q_F, 3, "q_F"))
+        object.__setattr__(self, "q_V", _vec(self.q_V, 3, "q_V"))
+        object.__setattr__(self, "q_R", _vec(self.q_R, 4, "q_R"))
+        object.__setattr__(self, "q_N", _vec(self.q_N, 3, "q_N"))
+        for name in ("q_A", "disconnect_penalty", "speed_penalty"):
+            _vec(getattr(self, name), 1, name)
+        if self.leader_error_mode not in LEADER_ERROR_MODES:
+            raise ValueError(
+                f"CostWeights.leader_error_mode must be one of {LEADER_ERROR_MODES}, got {self.leader_error_mode!r}"
+            )
+
+    def packed(self) -> np.ndarray:
+        """``[q_F(3), q_V(3), q_R(4), q_A, disconnect_penalty, speed_penalty, mode]`` for the compiled kernel."""
+        mode = float(LEADER_ERROR_MODES.index(self.leader_error_mode))
+        return np.array(
+            [*self.q_F, *self.q_V, *self.q_R, self.q_A, self.disconnect_penalty, self.speed_penalty, mode]
+        )
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def input_scale(params: QuadrotorParams) -> np.ndarray:
+    """u_scale = [m g, a_l m g / 4, a_l m g / 4, tau_z_max] of the input cost."""
+    hover = params.hover_thrust
+    return np.array([hover, hover * params.tau_xy_max_per_newton, hover * params.tau_xy_max_per_newton,
+                     params.tau_z_max])
+
+
+def input_error(u: np.ndarray, params: QuadrotorParams) -> np.ndarray:
+    """e_u = (u - u_hover) / u_scale, the dimensionless input deviation of the input cost (..., 4)."""
+    u = np.asarray(u, dtype=np.float64)
+    hover = np.array([params.hover_thrust, 0.0, 0.0, 0.0])
+    return (u - hover) / input_scale(params)
+
+
+def attitude_error(q: np.ndarray) -> np.ndarray:
+    """e_R(R, I) = 1/2 tr(I - R(q)) (Lee et al. 2010, eq. 8) for quaternions (..., 4) xyzw; in [0, 2]."""
+    q = np.asarray(q, dtype=np.float64)
+    return 2.0 * (q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2) / np.sum(q * q, axis=-1)
+
+
+@numba.njit(cache=True)
+def stage_costs(
+    states: np.ndarray,
+    u: np.ndarray,
+    u_hover: np.ndarray,
+    u_scale: np.ndarray,
+    v_max: np.ndarray,
+    v_hat: np.ndarray,
+    chi_hat_FL: np.ndarray,
+    chi_LF: np.ndarray,
+    chi_FL: np.ndarray,
+    visible: np.ndarray,
+    weights: np.ndarray,
+    cost: np.ndarray,
+    formation_error: np.ndarray,
+    velocity_error: np.ndarray,
+    att_error: np.ndarray,
+    speed: np.ndarray,
+) -> None:
+    """Per-agent stage cost (module docstring) and the info quantities, for agents 0 (leader) .. M.
+
+    ``formation_error`` is ||e_{F_i L}|| for follower i and the RMS of the followers' errors for the leader;
+    ``velocity_error`` is ||e_v||; ``att_error`` is e_R; ``speed`` is ||v||.
+    """
+    n = states.shape[0]
+    m = n - 1
+    q_f = weights[0:3]
+    q_v = weights[3:6]
+    q_r = weights[6:10]
+    q_a = weights[10]
+    disconnect = weights[11]
+    speed_weight = weights[12]
+    sum_mode = weights[13] == 0.0
+    e_sum = np.zeros(3)
+    sq_sum = 0.0
+    leader_form = 0.0
+    n_lost = 0
+    for i in range(n):
+        qx, qy, qz, qw = states[i, 6], states[i, 7], states[i, 8], states[i, 9]
+        e_r = 2.0 * (qx * qx + qy * qy + qz * qz)
+        c = q_a * e_r * e_r
+        for a in range(4):
+            e_u = (u[i, a] - u_hover[i, a]) / u_scale[i, a]
+            c += q_r[a] * e_u * e_u
+        vx, vy, vz = states[i, 3], states[i, 4], states[i, 5]
+        s = np.sqrt(vx * vx + vy * vy + vz * vz)
+        dvx, dvy, dvz = v_hat[0] - vx, v_hat[1] - vy, v_hat[2] - vz
+        if i > 0:
+            # e_vF in the follower's body frame (eq. 9b): R^T (v_hat_L - v_F); the norm is frame invariant.
+            r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+            r10 = 2.0 * (qx * qy + qz * qw)
+            r20 = 2.0 * (qx * qz - qy * qw)
+            r01 = 2.0 * (qx * qy - qz * qw)
+            r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+            r21 = 2.0 * (qy * qz + qx * qw)
+            r02 = 2.0 * (qx * qz + qy * qw)
+            r12 = 2.0 * (qy * qz - qx * qw)
+            r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+            ev0 = r00 * dvx + r10 * dvy + r20 * dvz
+            ev1 = r01 * dvx + r11 * dvy + r21 * dvz
+            ev2 = r02 * dvx + r12 * dvy + r22 * dvz
+        else:
+            ev0, ev1, ev2 = dvx, dvy, dvz
+        c += q_v[0] * ev0 * ev0 + q_v[1] * ev1 * ev1 + q_v[2] * ev2 * ev2
+        velocity_error[i] = np.sqrt(ev0 * ev0 + ev1 * ev1 + ev2 * ev2)
+        if i > 0:
+            f = i - 1
+            e0 = chi_hat_FL[f, 0] - chi_FL[f, 0]
+            e1 = chi_hat_FL[f, 1] - chi_FL[f, 1]
+            e2 = chi_hat_FL[f, 2] - chi_FL[f, 2]
+            c += q_f[0] * e0 * e0 + q_f[1] * e1 * e1 + q_f[2] * e2 * e2
+            formation_error[i] = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            leader_form += e0 * e0 + e1 * e1 + e2 * e2
+            if visible[f]:
+                # eq. 9a: chi_hat_LF = -chi_hat_FL (R_hat = I)
+                l0 = -chi_hat_FL[f, 0] - chi_LF[f, 0]
+                l1 = -chi_hat_FL[f, 1] - chi_LF[f, 1]
+                l2 = -chi_hat_FL[f, 2] - chi_LF[f, 2]
+                e_sum[0] += l0
+                e_sum[1] += l1
+                e_sum[2] += l2
+                sq_sum += q_f[0] * l0 * l0 + q_f[1] * l1 * l1 + q_f[2] * l2 * l2
+            else:
+                c += disconnect
+                n_lost += 1
+        excess = s - v_max[i]
+        if excess > 0.0:
+            c += speed_weight * excess / v_max[i]
+        cost[i] = c
+        att_error[i] = e_r
+        speed[i] = s
+    if sum_mode:
+        cost[0] += q_f[0] * e_sum[0] ** 2 + q_f[1] * e_sum[1] ** 2 + q_f[2] * e_sum[2] ** 2
+    else:
+        cost[0] += sq_sum
+    cost[0] += disconnect * n_lost
+    formation_error[0] = np.sqrt(leader_form / m)

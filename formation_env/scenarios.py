@@ -1,0 +1,257 @@
+"""Scenarios: formation geometry (eq. 7), the leader's reference velocity (eq. 19) and initial conditions.
+
+Built in (section 5 of the paper):
+
+* ``paper-2``: chi_hat_{F1 L} = [0, -1, 0] m, chi_hat_{F2 L} = [0, 1, 0] m;
+* ``paper-5``: adds chi_hat_{F3 L} = [0.65, -0.65, 0], chi_hat_{F4 L} = [0.65, 0.65, 0], chi_hat_{F5 L} = [1, 0, 0].
+
+chi_hat_{F_i L} is where the leader should appear in follower i's body frame (eq. 7), so with the desired attitude
+R_hat = I (section 5) follower i's slot is ``x_L - chi_hat_{F_i L}`` and the leader's desired view of it is
+chi_hat_{L F_i} = -chi_hat_{F_i L}.
+
+Choices the paper leaves open (documented here and in the README):
+
+* sensing radius r = 1.5 m: 50 % margin over the largest |chi_hat| (1 m), so a follower may start 0.25 m off its
+  slot and still be connected;
+* start (``DisplacedStart``): leader level and at rest at (0, 0, 1) m; each follower level and at rest at its
+  slot plus a seeded horizontal displacement drawn uniformly in a 0.25 m disc, redrawn until every pair is at
+  least 0.5 m apart and every follower is inside r of the leader.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from formation_env.dynamics import STATE_DIM, QuadrotorParams, hover_state
+
+ReferenceVelocityFn = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class SinusoidalVelocity:
+    """The reference velocity of eq. 19: v_hat(t) = [forward, amplitude * sin(frequency * t), 0].
+
+    Eq. 19 prints ``0.06 sin(0.5 * delta * n + k)`` for the preview step n at sample k. Read literally it adds a
+    sample index to an angle; it only makes sense with k in seconds, i.e. ``0.06 sin(0.5 t)`` with
+    ``t = delta (k + n)`` [s]. That is what this implements.
+
+    Attributes:
+        forward: constant x component [m/s] (0.05).
+        amplitude: amplitude of the y component [m/s] (0.06).
+        frequency: angular frequency of the y component [rad/s] (0.5).
+    """
+
+    forward: float = 0.05
+    amplitude: float = 0.06
+    frequency: float = 0.5
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        out = np.zeros((*t.shape, 3))
+        out[..., 0] = self.forward
+        out[..., 1] = self.amplitude * np.sin(self.frequency * t)
+        return out
+
+
+class InitialConditionSampler(Protocol):
+    """Draws the initial states ``(M + 1, 13)`` (row 0 the leader) of a scenario from the env's generator."""
+
+    def __call__(self, scenario: Scenario, rng: np.random.Generator) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class DisplacedStart:
+    """Default start: all quads level and at rest, followers displaced from their slots (seeded).
+
+    Attributes:
+        leader_position: leader start [m].
+        max_displacement: radius of the horizontal disc a follower's offset from its slot is drawn from [m].
+        min_pair_distance: minimum distance between any two quads at the start [m].
+        max_tries: rejection-sampling budget before giving up with a ValueError.
+    """
+
+    leader_position: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    max_displacement: float = 0.25
+    min_pair_distance: float = 0.5
+    max_tries: int = 1000
+
+    def __call__(self, scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+        leader = np.asarray(self.leader_position, dtype=np.float64)
+        slots = leader - scenario.chi_hat_FL_array
+        n = scenario.n_followers
+        for _ in range(self.max_tries):
+            radius = self.max_displacement * np.sqrt(rng.random(n))
+            angle = rng.uniform(0.0, 2.0 * np.pi, n)
+            followers = slots.copy()
+            followers[:, 0] += radius * np.cos(angle)
+            followers[:, 1] += radius * np.sin(angle)
+            positions = np.vstack([leader, followers])
+            gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+            np.fill_diagonal(gaps, np.inf)
+            in_range = np.linalg.norm(followers - leader, axis=1) <= scenario.sensing_radius
+            if gaps.min() >= self.min_pair_distance and in_range.all():
+                states = np.tile(hover_state(), (n + 1, 1))
+                states[:, 0:3] = positions
+                return states
+        raise ValueError(
+            f"DisplacedStart: no start with pair distance >= {self.min_pair_distance} m within "
+            f"{self.max_tries} draws for scenario {scenario.name!r}; lower min_pair_distance or max_displacement"
+        )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A formation task.
+
+    Attributes:
+        name: identifier.
+        chi_hat_FL: desired relative position of the leader in each follower's body frame, eq. 7, one 3-vector
+            per follower [m]. The number of rows is M.
+        v_hat: the leader's reference velocity v_hat_L(t) [m/s], eq. 19; a callable mapping an array of times
+            [s] of shape (n,) to an array (n, 3) in the inertial frame. Only the leader observes it.
+        sensing_radius: r of eq. 5 [m].
+        delta: control period / ZOH sample time of eq. 2 [s].
+        horizon: N, the length of the reference preview in the leader's observation (the NMPC horizon).
+        params: one ``QuadrotorParams`` for every agent, or a tuple of M + 1 (leader first).
+        initial_conditions: sampler of the initial states (see ``DisplacedStart``).
+        collision_distance: two quads closer than this (centre to centre) have collided [m]; 0.3 m is about
+            one Hummingbird rotor-tip radius (arm 0.17 m plus a 0.1 m propeller blade).
+        max_tilt_deg: a quad whose body z axis tilts more than this from vertical has flipped [deg].
+        max_cycles: default episode length in control steps (800 x 0.05 s = 40 s, the span of section 5).
+    """
+
+    name: str
+    chi_hat_FL: tuple[tuple[float, float, float], ...]
+    v_hat: ReferenceVelocityFn = field(default_factory=SinusoidalVelocity)
+    sensing_radius: float = 1.5
+    delta: float = 0.05
+    horizon: int = 20
+    params: QuadrotorParams | tuple[QuadrotorParams, ...] = field(default_factory=QuadrotorParams)
+    initial_conditions: InitialConditionSampler = field(default_factory=DisplacedStart)
+    collision_distance: float = 0.3
+    max_tilt_deg: float = 60.0
+    max_cycles: int = 800
+
+    def __post_init__(self) -> None:
+        chi = np.asarray(self.chi_hat_FL, dtype=np.float64)
+        if chi.ndim != 2 or chi.shape[1] != 3:
+            raise ValueError(f"Scenario {self.name!r}: chi_hat_FL must be a sequence of 3-vectors, got {chi.shape}")
+        if chi.shape[0] < 1:
+            raise ValueError(f"Scenario {self.name!r}: needs at least one follower (chi_hat_FL is empty)")
+        if not np.all(np.isfinite(chi)):
+            raise ValueError(f"Scenario {self.name!r}: chi_hat_FL contains non-finite values")
+        object.__setattr__(self, "chi_hat_FL", tuple(tuple(float(c) for c in row) for row in chi))
+        for name in ("sensing_radius", "delta", "collision_distance", "max_tilt_deg"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"Scenario {self.name!r}: {name} must be finite and > 0, got {value!r}")
+        if int(self.horizon) < 1 or int(self.max_cycles) < 1:
+            raise ValueError(f"Scenario {self.name!r}: horizon and max_cycles must be >= 1")
+        reach = np.linalg.norm(chi, axis=1)
+        for i, d in enumerate(reach, start=1):
+            if d >= self.sensing_radius:
+                raise ValueError(
+                    f"Scenario {self.name!r}: follower_{i} slot |chi_hat| = {d:.3f} m is not inside the sensing "
+                    f"radius r = {self.sensing_radius} m"
+                )
+            if d < self.collision_distance:
+                raise ValueError(
+                    f"Scenario {self.name!r}: follower_{i} slot is {d:.3f} m from the leader, closer than "
+                    f"collision_distance {self.collision_distance} m"
+                )
+        for i in range(len(chi)):
+            for j in range(i + 1, len(chi)):
+                gap = np.linalg.norm(chi[i] - chi[j])
+                if gap < self.collision_distance:
+                    raise ValueError(
+                        f"Scenario {self.name!r}: follower_{i + 1} and follower_{j + 1} share a slot "
+                        f"(slots {gap:.3f} m apart < collision_distance {self.collision_distance} m)"
+                    )
+        if isinstance(self.params, QuadrotorParams):
+            pass
+        elif len(self.params) != len(chi) + 1 or not all(isinstance(p, QuadrotorParams) for p in self.params):
+            raise ValueError(
+                f"Scenario {self.name!r}: params must be one QuadrotorParams or {len(chi) + 1} of them "
+                f"(leader first), got {len(self.params)}"
+            )
+        probe = np.asarray(self.v_hat(np.array([0.0, self.delta])))
+        if probe.shape != (2, 3) or not np.all(np.isfinite(probe)):
+            raise ValueError(
+                f"Scenario {self.name!r}: v_hat must map times of shape (n,) to finite velocities (n, 3); "
+                f"for t = [0, delta] it returned shape {probe.shape}"
+            )
+
+    @property
+    def n_followers(self) -> int:
+        """M, the number of followers."""
+        return len(self.chi_hat_FL)
+
+    @property
+    def chi_hat_FL_array(self) -> np.ndarray:
+        """chi_hat_{F_i L} as an (M, 3) array [m] (follower body frame)."""
+        return np.asarray(self.chi_hat_FL, dtype=np.float64)
+
+    @property
+    def chi_hat_LF_array(self) -> np.ndarray:
+        """chi_hat_{L F_i} = -chi_hat_{F_i L} as an (M, 3) array [m]: the leader's desired view (R_hat = I)."""
+        return -self.chi_hat_FL_array
+
+    def agent_params(self, index: int) -> QuadrotorParams:
+        """Parameters of agent ``index`` (0 = leader, i = follower_i)."""
+        if isinstance(self.params, QuadrotorParams):
+            return self.params
+        return self.params[index]
+
+    def all_params(self) -> list[QuadrotorParams]:
+        """Parameters of all M + 1 agents, leader first."""
+        return [self.agent_params(i) for i in range(self.n_followers + 1)]
+
+    def reference_table(self, n_steps: int) -> np.ndarray:
+        """v_hat at t = k delta for k = 0 .. n_steps - 1, shape (n_steps, 3) (eq. 19)."""
+        table = np.asarray(self.v_hat(np.arange(n_steps) * self.delta), dtype=np.float64)
+        if table.shape != (n_steps, 3) or not np.all(np.isfinite(table)):
+            raise ValueError(f"Scenario {self.name!r}: v_hat returned shape {table.shape} or non-finite values")
+        return table
+
+    def sample_initial_states(self, rng: np.random.Generator) -> np.ndarray:
+        """Initial states (M + 1, 13) from ``initial_conditions`` using the env's generator ``rng``."""
+        states = np.asarray(self.initial_conditions(self, rng), dtype=np.float64)
+        if states.shape != (self.n_followers + 1, STATE_DIM):
+            raise ValueError(f"Scenario {self.name!r}: initial_conditions returned shape {states.shape}")
+        return states
+
+
+PAPER_2_OFFSETS = ((0.0, -1.0, 0.0), (0.0, 1.0, 0.0))
+PAPER_5_OFFSETS = (*PAPER_2_OFFSETS, (0.65, -0.65, 0.0), (0.65, 0.65, 0.0), (1.0, 0.0, 0.0))
+
+_BUILTIN: dict[str, Callable[[], Scenario]] = {
+    "paper-2": lambda: Scenario(name="paper-2", chi_hat_FL=PAPER_2_OFFSETS),
+    "paper-5": lambda: Scenario(name="paper-5", chi_hat_FL=PAPER_5_OFFSETS),
+}
+
+
+def scenario_names() -> list[str]:
+    """Names of the built-in scenarios."""
+    return sorted(_BUILTIN)
+
+
+def make_scenario(name_or_scenario: str | Scenario) -> Scenario:
+    """Return a built-in scenario by name (``paper-2``, ``paper-5``) or pass a ``Scenario`` through."""
+    if isinstance(name_or_scenario, Scenario):
+        return name_or_scenario
+    if name_or_scenario not in _BUILTIN:
+        raise ValueError(f"unknown scenario {name_or_scenario!r}; built-in scenarios: {scenario_names()}")
+    return _BUILTIN[name_or_scenario]()
+
+
+def custom_scenario(name: str, chi_hat_FL: Sequence[Sequence[float]], **fields: object) -> Scenario:
+    """Build a user scenario; unknown field names raise ``TypeError`` listing the valid ones."""
+    valid = set(Scenario.__dataclass_fields__) - {"name", "chi_hat_FL"}
+    unknown = set(fields) - valid
+    if unknown:
+        raise TypeError(f"custom_scenario: unknown field(s) {sorted(unknown)}; valid: {sorted(valid)}")
+    return Scenario(name=name, chi_hat_FL=tuple(tuple(row) for row in chi_hat_FL), **fields)  # type: ignore[arg-type]
