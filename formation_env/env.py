@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 from typing import Any
 
+import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -152,8 +153,8 @@ class FormationParallelEnv(ParallelEnv):
             self._rng, _ = seeding.np_random(seed)
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; valid: {list(RESET_OPTIONS)}")
+        if unknown:  # a warning, not an error: PettingZoo's own api tests pass arbitrary reset options
+            gymnasium.logger.warn(f"reset: ignoring unknown option(s) {unknown}; valid: {list(RESET_OPTIONS)}")
         if options.get("initial_states") is not None:
             states = self._validated_initial_states(options["initial_states"])
         else:
@@ -288,8 +289,6 @@ class FormationParallelEnv(ParallelEnv):
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
-            import gymnasium
-
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
         if self._renderer is None:

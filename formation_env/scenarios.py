@@ -138,10 +138,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         chi = np.asarray(self.chi_hat_FL, dtype=np.float64)
+        if chi.size == 0:
+            raise ValueError(f"Scenario {self.name!r}: needs at least one follower (chi_hat_FL is empty)")
         if chi.ndim != 2 or chi.shape[1] != 3:
             raise ValueError(f"Scenario {self.name!r}: chi_hat_FL must be a sequence of 3-vectors, got {chi.shape}")
-        if chi.shape[0] < 1:
-            raise ValueError(f"Scenario {self.name!r}: needs at least one follower (chi_hat_FL is empty)")
         if not np.all(np.isfinite(chi)):
             raise ValueError(f"Scenario {self.name!r}: chi_hat_FL contains non-finite values")
         object.__setattr__(self, "chi_hat_FL", tuple(tuple(float(c) for c in row) for row in chi))
