@@ -91,6 +91,7 @@ class FormationParallelEnv(ParallelEnv):
         self._v_max = np.array([p.v_max for p in self._params])
         self._weights = self.config.cost_weights.packed()
         self._chi_hat_FL = sc.chi_hat_FL_array
+        self._cos_max_tilt = float(np.cos(np.deg2rad(sc.max_tilt_deg)))
         self._obs = ObservationBuilder(self.n_followers, sc.horizon, self.config.include_position, sc.chi_hat_FL_array)
         self._noise = self.config.sensing_noise
         self._channel = BroadcastChannel(self.n_followers, self.config.comm)
@@ -200,7 +201,7 @@ class FormationParallelEnv(ParallelEnv):
         """Sense, build observations, rewards and infos at the current state."""
         m = self.n_followers
         states = self._states
-        reason = termination_reason(states, self.scenario.max_tilt_deg, self.scenario.collision_distance)
+        reason = termination_reason(states, self._cos_max_tilt, self.scenario.collision_distance)
         if reason == "non_finite_state":
             states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
         chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)

@@ -35,6 +35,7 @@ Leader::
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,7 +58,7 @@ class ObservationLayout:
 
     fields: tuple[tuple[str, int], ...]
 
-    @property
+    @functools.cached_property
     def slices(self) -> dict[str, slice]:
         """``name -> slice`` into the observation vector."""
         out, start = {}, 0
@@ -66,7 +67,7 @@ class ObservationLayout:
             start += size
         return out
 
-    @property
+    @functools.cached_property
     def size(self) -> int:
         return sum(size for _, size in self.fields)
 
@@ -76,7 +77,7 @@ class ObservationLayout:
 
     def get(self, obs: np.ndarray, name: str) -> np.ndarray:
         """The entries of field ``name`` in ``obs`` (the last axis), e.g. ``layout.get(obs, "beta_FL")``."""
-        slices = self.slices
+        slices = self.slices  # cached; callers must not mutate it
         if name not in slices:
             raise KeyError(f"unknown observation field {name!r}; fields: {self.names}")
         return np.asarray(obs)[..., slices[name]]

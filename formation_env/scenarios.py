@@ -26,7 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
-from formation_env.dynamics import STATE_DIM, QuadrotorParams, hover_state
+from formation_env.dynamics import STATE_DIM, QuadrotorParams
+from formation_env.termination import min_pair_distance
 
 ReferenceVelocityFn = Callable[[np.ndarray], np.ndarray]
 
@@ -83,19 +84,19 @@ class DisplacedStart:
         leader = np.asarray(self.leader_position, dtype=np.float64)
         slots = leader - scenario.chi_hat_FL_array
         n = scenario.n_followers
+        positions = np.empty((n + 1, 3))
+        positions[0] = leader
         for _ in range(self.max_tries):
             radius = self.max_displacement * np.sqrt(rng.random(n))
             angle = rng.uniform(0.0, 2.0 * np.pi, n)
-            followers = slots.copy()
-            followers[:, 0] += radius * np.cos(angle)
-            followers[:, 1] += radius * np.sin(angle)
-            positions = np.vstack([leader, followers])
-            gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
-            np.fill_diagonal(gaps, np.inf)
-            in_range = np.linalg.norm(followers - leader, axis=1) <= scenario.sensing_radius
-            if gaps.min() >= self.min_pair_distance and in_range.all():
-                states = np.tile(hover_state(), (n + 1, 1))
+            positions[1:] = slots
+            positions[1:, 0] += radius * np.cos(angle)
+            positions[1:, 1] += radius * np.sin(angle)
+            reach = np.sqrt(((positions[1:] - leader) ** 2).sum(axis=1))
+            if min_pair_distance(positions) >= self.min_pair_distance and reach.max() <= scenario.sensing_radius:
+                states = np.zeros((n + 1, STATE_DIM))
                 states[:, 0:3] = positions
+                states[:, 9] = 1.0  # level, at rest: q = identity (scalar last)
                 return states
         raise ValueError(
             f"DisplacedStart: no start with pair distance >= {self.min_pair_distance} m within "

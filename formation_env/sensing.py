@@ -13,6 +13,7 @@ pair draw independent noise.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numba
@@ -113,8 +114,16 @@ def measure(
         range_noise = rng.normal(0.0, noise.range_std, m) if noise.range_std > 0 else np.zeros(m)
         bearing_noise = rng.normal(0.0, noise.bearing_std, (m, 3)) if noise.bearing_std > 0 else np.zeros((m, 3))
     else:
-        range_noise, bearing_noise = np.zeros(m), np.zeros((m, 3))
+        range_noise, bearing_noise = _zeros(m)
     d_out = np.empty(m)
     beta_out = np.empty((m, 3))
     _measure_rows(chi, dist, visible, range_noise, bearing_noise, d_out, beta_out)
     return d_out, beta_out
+
+
+@functools.lru_cache(maxsize=32)
+def _zeros(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Read-only zero noise arrays (cached: the noise-free hot path allocates nothing)."""
+    a, b = np.zeros(m), np.zeros((m, 3))
+    a.flags.writeable = b.flags.writeable = False
+    return a, b

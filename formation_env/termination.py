@@ -31,10 +31,24 @@ def _check(states: np.ndarray, cos_max_tilt: float, collision_distance: float) -
     return 0
 
 
+@numba.njit(cache=True)
+def min_pair_distance(positions: np.ndarray) -> float:
+    """Smallest distance between any two rows of ``positions`` (n, 3) [m] (inf for n < 2)."""
+    best = np.inf
+    for i in range(positions.shape[0]):
+        for j in range(i + 1, positions.shape[0]):
+            dx = positions[i, 0] - positions[j, 0]
+            dy = positions[i, 1] - positions[j, 1]
+            dz = positions[i, 2] - positions[j, 2]
+            best = min(best, dx * dx + dy * dy + dz * dz)
+    return np.sqrt(best)
+
+
 _REASONS = ("", FLIPPED, COLLISION, NONFINITE)
 
 
-def termination_reason(states: np.ndarray, max_tilt_deg: float, collision_distance: float) -> str:
-    """Why the team's episode must end now ("" if it need not): tilt > ``max_tilt_deg`` [deg], two quads closer
-    than ``collision_distance`` [m], or a non-finite state."""
-    return _REASONS[_check(states, float(np.cos(np.deg2rad(max_tilt_deg))), float(collision_distance))]
+def termination_reason(states: np.ndarray, cos_max_tilt: float, collision_distance: float) -> str:
+    """Why the team's episode must end now ("" if it need not): a tilt whose cosine is below ``cos_max_tilt``
+    (``cos(radians(scenario.max_tilt_deg))``), two quads closer than ``collision_distance`` [m], or a non-finite
+    state."""
+    return _REASONS[_check(states, cos_max_tilt, collision_distance)]

@@ -1,0 +1,84 @@
+"""``formation-env bench env``: steps/s of ``parallel_env`` against MPE2 ``simple_spread_v3`` (N = 6), same run.
+
+Actions are drawn up front from seeded generators (a pool cycled through), so the timing measures the env's
+``step`` (and the ``reset`` of episodes that end), not the action sampler. Two action regimes for ours:
+
+* ``random``: uniform over the whole action box; the stiff quads flip within a few steps, so resets are frequent;
+* ``random-small``: uniform in [-0.05, 0.05]^4 around hover, long episodes (the regime of training and control).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+import formation_env
+
+
+@dataclass
+class BenchRow:
+    name: str
+    agents: int
+    steps_per_s: float
+    resets: int
+
+    @property
+    def agent_steps_per_s(self) -> float:
+        return self.steps_per_s * self.agents
+
+
+def _time_env(env, action_pool: list[dict], seconds: float) -> tuple[float, int]:
+    env.reset(seed=0)
+    steps = resets = 0
+    n_pool = len(action_pool)
+    start = time.perf_counter()
+    while True:
+        for _ in range(200):
+            if not env.agents:
+                env.reset()
+                resets += 1
+            env.step(action_pool[steps % n_pool])
+            steps += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return steps / elapsed, resets
+
+
+def _ours(scenario: str, scale: float, seconds: float) -> BenchRow:
+    env = formation_env.parallel_env(scenario)
+    rng = np.random.default_rng(0)
+    pool = [{a: rng.uniform(-scale, scale, 4).astype(np.float32) for a in env.possible_agents} for _ in range(512)]
+    label = "random" if scale == 1.0 else "random-small"
+    rate, resets = _time_env(env, pool, seconds)
+    return BenchRow(f"formation {scenario} ({label})", len(env.possible_agents), rate, resets)
+
+
+def _mpe(seconds: float) -> BenchRow:
+    from mpe2 import simple_spread_v3
+
+    env = simple_spread_v3.parallel_env(N=6, max_cycles=25)
+    rng = np.random.default_rng(0)
+    pool = [{a: int(rng.integers(5)) for a in env.possible_agents} for _ in range(512)]
+    rate, resets = _time_env(env, pool, seconds)
+    return BenchRow("mpe2 simple_spread_v3 N=6 (random)", 6, rate, resets)
+
+
+def run_env_bench(seconds: float = 3.0) -> str:
+    """Run the benchmark and return its printed table."""
+    formation_env.parallel_env("paper-5").reset(seed=0)  # compile the numba kernels outside the timing
+    rows = [_ours(s, scale, seconds) for s in ("paper-2", "paper-5") for scale in (1.0, 0.05)]
+    try:
+        mpe = _mpe(seconds)
+        rows.append(mpe)
+    except ImportError:
+        mpe = None
+    lines = [f"{'env':44s} {'agents':>6s} {'steps/s':>10s} {'agent-steps/s':>14s} {'resets':>7s} {'vs MPE2':>8s}"]
+    for row in rows:
+        ratio = f"{row.steps_per_s / mpe.steps_per_s:7.1f}x" if mpe else "      -"
+        lines.append(f"{row.name:44s} {row.agents:6d} {row.steps_per_s:10,.0f} {row.agent_steps_per_s:14,.0f} "
+                     f"{row.resets:7d} {ratio}")
+    if mpe is None:
+        lines.append("(MPE2 not installed: pip install 'formation-env[bench]' for the reference run)")
+    return "\n".join(lines)

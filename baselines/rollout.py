@@ -1,0 +1,155 @@
+"""Closed-loop episodes with per-agent policies, recorded for figures, tables and benchmarks."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from formation_env.dynamics import rotation_matrix
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+FORMATION_THRESHOLD = 0.05
+"""A team is "in formation" when every follower's formation error ||chi_hat - chi|| is below this [m]."""
+
+
+@dataclass
+class Trajectory:
+    """One recorded episode. Arrays are indexed by step k = 0 .. K (row 0 = after reset).
+
+    Attributes:
+        t: times [s] (K + 1,).
+        positions: true positions (K + 1, M + 1, 3) [m] (row 0 of the agent axis is the leader).
+        slots: desired follower positions x_L - chi_hat_{F_i L} (K + 1, M, 3) [m].
+        formation_error: ||chi_hat_{F_i L} - chi_{F_i L}|| per follower (K + 1, M) [m].
+        bearing_error: ||beta_hat_{F_i L} - beta_{F_i L}|| per follower (K + 1, M) (unit vectors).
+        leader_error: ||e_LF|| of eq. 9a (sum over followers) (K + 1,) [m].
+        velocity_error: ||e_v|| per agent (K + 1, M + 1) [m/s].
+        speed: ||v|| per agent (K + 1, M + 1) [m/s].
+        connected: follower within the leader's radius (K + 1, M).
+        rewards: per agent (K, M + 1).
+        compute_time: wall time of each agent's policy call (K, M + 1) [s].
+        actions: (K, M + 1, 4) normalised actions.
+        termination_reason: "" when the episode ran to its time limit.
+    """
+
+    agents: list[str]
+    t: np.ndarray
+    positions: np.ndarray
+    slots: np.ndarray
+    formation_error: np.ndarray
+    bearing_error: np.ndarray
+    leader_error: np.ndarray
+    velocity_error: np.ndarray
+    speed: np.ndarray
+    connected: np.ndarray
+    rewards: np.ndarray
+    compute_time: np.ndarray
+    actions: np.ndarray
+    termination_reason: str = ""
+    stats: dict[str, list[dict]] = field(default_factory=dict)
+
+    def time_to_formation(self, threshold: float = FORMATION_THRESHOLD) -> float:
+        """First time [s] from which every follower stays within ``threshold`` to the end; inf if never."""
+        inside = (self.formation_error < threshold).all(axis=1)
+        if not inside[-1]:
+            return float("inf")
+        outside = np.flatnonzero(~inside)
+        first = 0 if outside.size == 0 else outside[-1] + 1
+        return float(self.t[first])
+
+    def final_rms_error(self, last_seconds: float = 10.0) -> float:
+        """RMS formation error over followers and the last ``last_seconds`` of the episode [m]."""
+        keep = self.t >= self.t[-1] - last_seconds
+        return float(np.sqrt(np.mean(self.formation_error[keep] ** 2)))
+
+    @property
+    def closed_loop_cost(self) -> float:
+        """Sum over steps and agents of the stage costs (= minus the env's rewards)."""
+        return float(-self.rewards.sum())
+
+
+def run_episode(
+    env,
+    policies: Mapping[str, Policy],
+    seed: int | None = None,
+    options: dict | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Trajectory:
+    """Run ``policies`` (one per agent, each fed only its own observation) until the episode ends.
+
+    Args:
+        env: a ``formation_env.parallel_env``.
+        policies: ``{agent: policy}``; a policy with a ``reset()`` method is reset first, one with ``last_stats``
+            has those recorded per step in ``Trajectory.stats``.
+        seed, options: passed to ``env.reset``.
+        progress: called with 1 after every step (e.g. a tqdm bar's ``update``).
+    """
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    agents = list(base.possible_agents)
+    for policy in policies.values():
+        if hasattr(policy, "reset"):
+            policy.reset()
+    obs, infos = env.reset(seed=seed, options=options)
+    chi_hat = base.scenario.chi_hat_FL_array
+    beta_hat = chi_hat / np.linalg.norm(chi_hat, axis=1, keepdims=True)
+    layouts = {a: base.observation_layout(a) for a in agents[1:]}
+    rec: dict[str, list] = {k: [] for k in ("t", "pos", "form", "bear", "lead", "vel", "speed", "conn", "rew",
+                                             "ct", "act")}
+    stats: dict[str, list[dict]] = {a: [] for a in agents}
+
+    def record(obs, infos) -> None:
+        positions = base.positions()
+        rec["t"].append(base.time)
+        rec["pos"].append(positions)
+        rec["form"].append([infos[a]["formation_error"] for a in agents[1:]])
+        beta = np.array([layouts[a].get(obs[a], "beta_FL") for a in agents[1:]], dtype=np.float64)
+        rec["bear"].append(np.linalg.norm(beta_hat - beta, axis=1))
+        states = base.true_states()
+        rot_L = rotation_matrix(states[0, 6:10])
+        chi_LF = (positions[1:] - positions[0]) @ rot_L  # R_L^T (x_F - x_L), row-wise
+        rec["lead"].append(np.linalg.norm(np.sum(-chi_hat - chi_LF, axis=0)))
+        rec["vel"].append([infos[a]["velocity_error"] for a in agents])
+        rec["speed"].append([infos[a]["speed"] for a in agents])
+        rec["conn"].append([infos[a]["connected"] for a in agents[1:]])
+
+    record(obs, infos)
+    reason = ""
+    while base.agents:
+        actions, times = {}, []
+        for agent in agents:
+            start = time.perf_counter()
+            actions[agent] = policies[agent](obs[agent])
+            times.append(time.perf_counter() - start)
+            last = getattr(policies[agent], "last_stats", None)
+            if last:
+                stats[agent].append(dict(last))
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        rec["rew"].append([rewards[a] for a in agents])
+        rec["ct"].append(times)
+        rec["act"].append([actions[a] for a in agents])
+        record(obs, infos)
+        reason = infos[agents[0]]["termination_reason"]
+        if progress is not None:
+            progress(1)
+    positions = np.array(rec["pos"])
+    return Trajectory(
+        agents=agents,
+        t=np.array(rec["t"]),
+        positions=positions,
+        slots=positions[:, :1] - chi_hat[None],
+        formation_error=np.array(rec["form"]),
+        bearing_error=np.array(rec["bear"]),
+        leader_error=np.array(rec["lead"]),
+        velocity_error=np.array(rec["vel"]),
+        speed=np.array(rec["speed"]),
+        connected=np.array(rec["conn"], dtype=bool),
+        rewards=np.array(rec["rew"]).reshape(-1, len(agents)),
+        compute_time=np.array(rec["ct"]).reshape(-1, len(agents)),
+        actions=np.array(rec["act"], dtype=np.float32).reshape(-1, len(agents), 4),
+        termination_reason=reason,
+        stats=stats,
+    )
