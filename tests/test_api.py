@@ -155,3 +155,21 @@ def test_rewards_are_negative_stage_costs_and_zero_in_perfect_formation():
     for a in env.possible_agents:
         assert -0.02 < rewards[a] <= 0.0
         assert infos[a]["formation_error"] < 1e-9
+
+
+def test_env_imports_without_optional_dependencies():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "for name in ('casadi', 'torch', 'stable_baselines3', 'matplotlib', 'baselines'):\n"
+        "    sys.modules[name] = None  # importing any of them now raises ImportError\n"
+        "import numpy as np, formation_env\n"
+        "env = formation_env.parallel_env('paper-2')\n"
+        "env.reset(seed=0)\n"
+        "env.step({a: np.zeros(4, np.float32) for a in env.agents})\n"
+        "print('ok')\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]
