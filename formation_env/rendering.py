@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
-__all__ = ["RENDER_MODES", "FormationRenderer", "save_video"]
+__all__ = ["RENDER_MODES", "FormationRenderer", "record_episode", "save_video"]
 
 #: Render modes accepted by :class:`FormationRenderer` (``None`` is also accepted: draw nothing).
 RENDER_MODES: tuple[str, ...] = ("human", "rgb_array")
@@ -430,3 +430,42 @@ def save_video(frames: Sequence[np.ndarray], path: str | os.PathLike[str], fps: 
         for a in arrays:
             writer.append_data(a)
     return out
+
+
+def record_episode(
+    env: Any,
+    policies: Any,
+    path: str | os.PathLike[str],
+    seed: int | None = None,
+    every: int = 1,
+    fps: int | None = None,
+) -> Path:
+    """Fly one episode and save it as a GIF / MP4 in one call.
+
+    Args:
+        env: a formation ``parallel_env`` created with ``render_mode="rgb_array"``.
+        policies: ``{agent: callable(obs) -> action}`` (each fed only its own observation), or one callable
+            ``observations -> actions`` over the whole dict.
+        path: output file; ``.gif`` or ``.mp4``.
+        seed: passed to ``env.reset``.
+        every: keep every ``every``-th frame (the frame rate is divided accordingly unless ``fps`` is given).
+        fps: frames per second of the video (default: ``render_fps / every``, i.e. real time).
+    """
+    if getattr(env, "render_mode", None) != "rgb_array":
+        raise ValueError("record_episode needs an env made with render_mode='rgb_array'")
+    if int(every) < 1:
+        raise ValueError(f"every must be >= 1, got {every!r}")
+    observations, _ = env.reset(seed=seed)
+    frames = [env.render()]
+    step = 0
+    while env.agents:
+        if callable(policies):
+            actions = policies(observations)
+        else:
+            actions = {agent: policies[agent](observations[agent]) for agent in env.agents}
+        observations, *_ = env.step(actions)
+        step += 1
+        if step % every == 0:
+            frames.append(env.render())
+    rate = fps if fps is not None else max(1, round(env.metadata["render_fps"] / every))
+    return save_video(frames, path, fps=rate)

@@ -208,3 +208,18 @@ def test_rgb_frame_speed() -> None:
     per_frame = (time.perf_counter() - t0) / n
     renderer.close()
     assert per_frame < 0.1
+
+
+def test_record_episode_one_call(tmp_path):
+    import formation_env
+    from baselines.pd import make_pd_policies
+    from formation_env.rendering import record_episode
+
+    env = formation_env.parallel_env("paper-2", max_cycles=12, render_mode="rgb_array")
+    path = record_episode(env, make_pd_policies(env), tmp_path / "ep.gif", seed=0, every=3)
+    from PIL import Image
+
+    with Image.open(path) as gif:
+        assert gif.n_frames == 5  # reset frame + steps 3, 6, 9, 12
+    with pytest.raises(ValueError, match="rgb_array"):
+        record_episode(formation_env.parallel_env("paper-2"), {}, tmp_path / "x.gif")
