@@ -1,0 +1,323 @@
+"""Training adapters between the formation ``ParallelEnv`` and stable-baselines3.
+
+* ``SharedFollowerVecEnv``: parameter sharing. One SB3 policy drives every follower: each follower of each of
+  ``n_envs`` formations is one slot of an SB3 ``VecEnv`` (``num_envs = n_envs * M``), and the leader is driven by a
+  fixed policy (``"pd"`` by default: microseconds per step; ``"nmpc"`` as an option; ``"hover"`` for tests).
+  Truncation is explicit: when the team's episode ends, every slot of that formation is ``done``, its info carries
+  ``terminal_observation`` (the features of the last observation) and ``TimeLimit.truncated`` (True only for a time
+  limit, never for a crash), which SB3 needs to bootstrap at time limits; then the formation is reset.
+  (SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1`` chain merges terminated/truncated into one
+  ``done`` and drops ``TimeLimit.truncated``, so time-outs would be learned as terminal states; and it cannot hold the
+  leader fixed. ``tests/test_ppo_adapters.py`` checks both points.)
+* ``FollowerGymEnv``: a single-agent ``gymnasium.Env``: one follower learns, the leader and the other followers fly
+  fixed policies. Passes SB3's and Gymnasium's ``check_env``.
+
+Both observe ``FollowerFeatures`` (``baselines/ppo/features.py``) of the follower's own observation and are rewarded
+with ``TrainReward``: the env's reward (the negative stage cost, eq. 17) plus an alive bonus, so that crashing early
+is never the cheapest way out of a negative-reward episode (the env ends the episode when a quad flips). The
+evaluation (``baselines/evaluate.py``) never uses the shaped reward: it measures the env's infos.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+import formation_env
+from baselines.ppo.features import FollowerFeatures
+
+Policy = Callable[[np.ndarray], np.ndarray]
+PolicyFactory = Callable[[Any], dict[str, Policy]]
+FIXED_POLICIES = ("pd", "nmpc", "hover")
+
+
+class HoverPolicy:
+    """Always the hover action (0). Cheap and deterministic; the leader then stays where it starts."""
+
+    last_stats: dict = {}
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(4, dtype=np.float32)
+
+    def reset(self) -> None:
+        pass
+
+
+def make_fixed_policies(kind: str | PolicyFactory, env: Any, **kwargs: Any) -> dict[str, Policy]:
+    """Policies for every agent of ``env``: ``"pd"`` (``baselines.pd``), ``"nmpc"`` (``baselines.nmpc``),
+    ``"hover"``, or a factory ``env -> dict[agent, policy]``."""
+    if callable(kind):
+        return kind(env)
+    if kind == "hover":
+        return {a: HoverPolicy() for a in env.possible_agents}
+    if kind == "pd":
+        from baselines.pd import make_pd_policies
+
+        return make_pd_policies(env, **kwargs)
+    if kind == "nmpc":
+        try:
+            from baselines.nmpc import make_policies
+        except ImportError as exc:  # pragma: no cover - depends on the optional NMPC package
+            raise RuntimeError(f"the NMPC baseline is not available ({exc}); install the 'nmpc' extra "
+                               "(pip install 'formation-env[nmpc]') or use 'pd'") from exc
+        return make_policies(env, **kwargs)
+    raise ValueError(f"unknown fixed policy {kind!r}; valid: {list(FIXED_POLICIES)} or a factory env -> policies")
+
+
+def _reset_policy(policy: Any) -> None:
+    reset = getattr(policy, "reset", None)
+    if reset is not None:
+        reset()
+
+
+@dataclass(frozen=True)
+class TrainReward:
+    """Training reward of one follower: ``scale * (max(env_reward, -env_clip) + alive_bonus - formation_l1 * ||e||)``,
+    and ``-crash_penalty`` more on a real termination (never on a time limit).
+
+    Attributes:
+        env_clip: the env's reward is clipped below at ``-env_clip`` (its speed penalty reaches tens per step
+            while a quad falls, which swamps everything else early in training); ``inf`` = no clip.
+        alive_bonus: added every step (the env's reward is <= 0, so without it ending early pays).
+        formation_l1: weight of the formation error norm ||e|| [1/m] (a sharper pull near the slot than the
+            env's squared error).
+        crash_penalty: one-off cost of a termination (flip, collision).
+        scale: overall factor.
+    """
+
+    env_clip: float = 1.0
+    alive_bonus: float = 1.0
+    formation_l1: float = 0.0
+    crash_penalty: float = 0.0
+    scale: float = 1.0
+
+    def __call__(self, env_reward: float, formation_error: float, terminated: bool) -> float:
+        r = max(env_reward, -self.env_clip) + self.alive_bonus - self.formation_l1 * formation_error
+        if terminated:
+            r -= self.crash_penalty
+        return float(self.scale * r)
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+class SharedFollowerVecEnv(VecEnv):
+    """All followers of ``n_envs`` formations as the slots of one SB3 ``VecEnv`` (parameter sharing).
+
+    Slot ``k * M + j`` is ``follower_{j+1}`` of formation ``k``. Formation ``k`` is reset with seed ``seed + k`` at
+    the first ``reset()`` (or with the seeds of ``seed()``), and then continues its own generator, so a run is
+    reproducible from ``seed``.
+
+    Args:
+        scenario: scenario name or ``Scenario``.
+        n_envs: number of formations stepped in this process.
+        leader: fixed leader policy (``"pd"``, ``"nmpc"``, ``"hover"`` or a factory ``env -> policies``).
+        features: follower feature set (``FEATURE_SETS``).
+        reward: the training reward (``TrainReward``).
+        max_cycles: episode length (default: the scenario's).
+        seed: base seed of the formations.
+        leader_kwargs: passed to the leader factory.
+        env_options: passed to ``formation_env.parallel_env``.
+    """
+
+    def __init__(
+        self,
+        scenario: Any = "paper-2",
+        n_envs: int = 1,
+        leader: str | PolicyFactory = "pd",
+        features: str = "relative",
+        reward: TrainReward | None = None,
+        max_cycles: int | None = None,
+        seed: int | None = None,
+        leader_kwargs: dict | None = None,
+        env_options: dict | None = None,
+    ) -> None:
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        self.envs = [formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {}))
+                     for _ in range(n_envs)]
+        env0 = self.envs[0]
+        self.followers = env0.possible_agents[1:]
+        self.n_followers = len(self.followers)
+        self.n_formations = n_envs
+        self.leaders = [make_fixed_policies(leader, env, **(leader_kwargs or {}))["leader"] for env in self.envs]
+        self.features = FollowerFeatures(env0.observation_layout(self.followers[0]), features)
+        self.reward = reward or TrainReward()
+        self.render_mode = None
+        super().__init__(n_envs * self.n_followers, self.features.space, env0.action_space(self.followers[0]))
+        self._base_seed = seed
+        self._leader_obs: list[np.ndarray | None] = [None] * n_envs
+        self._actions: np.ndarray | None = None
+        self._started = [False] * n_envs
+
+    # ------------------------------------------------------------------ VecEnv API
+
+    def _formation_seed(self, k: int) -> int | None:
+        slot_seed = self._seeds[k * self.n_followers]
+        if slot_seed is not None:
+            return int(slot_seed)
+        if not self._started[k] and self._base_seed is not None:
+            return int(self._base_seed) + k
+        return None
+
+    def _reset_formation(self, k: int) -> np.ndarray:
+        obs, _ = self.envs[k].reset(seed=self._formation_seed(k))
+        self._started[k] = True
+        _reset_policy(self.leaders[k])
+        self._leader_obs[k] = obs["leader"]
+        return self.features(np.stack([obs[f] for f in self.followers]))
+
+    def reset(self) -> np.ndarray:
+        out = np.concatenate([self._reset_formation(k) for k in range(self.n_formations)])
+        self._seeds = [None] * self.num_envs
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return out
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seeds for the next ``reset()``: formation k gets ``seed + k`` (stored on its first slot)."""
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        m = self.n_followers
+        self._seeds = [seed + i // m if i % m == 0 else None for i in range(self.num_envs)]
+        return [seed + i // m for i in range(self.num_envs)]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() without step_async()")
+        m = self.n_followers
+        actions = self._actions.reshape(self.n_formations, m, -1)
+        self._actions = None
+        obs_out = np.empty((self.num_envs, self.features.size), dtype=np.float32)
+        rewards = np.empty(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        for k, env in enumerate(self.envs):
+            if not env.agents:
+                raise RuntimeError("step() before reset(); call reset() first")
+            act = {"leader": self.leaders[k](self._leader_obs[k])}
+            for j, f in enumerate(self.followers):
+                act[f] = actions[k, j]
+            obs, rew, term, trunc, info = env.step(act)
+            terminated = bool(term["leader"])
+            truncated = bool(trunc["leader"]) and not terminated
+            feats = self.features(np.stack([obs[f] for f in self.followers]))
+            sl = slice(k * m, (k + 1) * m)
+            for j, f in enumerate(self.followers):
+                i = k * m + j
+                infos[i] = dict(info[f])
+                rewards[i] = self.reward(rew[f], info[f]["formation_error"], terminated)
+            if terminated or truncated:
+                dones[sl] = True
+                for j in range(m):
+                    infos[k * m + j]["terminal_observation"] = feats[j]
+                    infos[k * m + j]["TimeLimit.truncated"] = truncated
+                feats = self._reset_formation(k)
+            else:
+                self._leader_obs[k] = obs["leader"]
+            obs_out[sl] = feats
+        return obs_out, rewards, dones, infos
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+    def _formations(self, indices: VecEnvIndices) -> list[int]:
+        return [i // self.n_followers for i in self._get_indices(indices)]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if attr_name == "render_mode":
+            return [None for _ in self._get_indices(indices)]
+        return [getattr(self.envs[k], attr_name) for k in self._formations(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        for k in set(self._formations(indices)):
+            setattr(self.envs[k], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        return [getattr(self.envs[k], method_name)(*method_args, **method_kwargs) for k in self._formations(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class FollowerGymEnv(gymnasium.Env):
+    """One follower as a single-agent ``gymnasium.Env``; the leader and the other followers fly fixed policies.
+
+    Args:
+        scenario: scenario name or ``Scenario``.
+        follower: the learning follower (``"follower_1"`` ...).
+        leader: fixed leader policy (``"pd"``, ``"nmpc"``, ``"hover"`` or a factory ``env -> policies``).
+        others: fixed policy of the other followers (same choices).
+        features: follower feature set (``FEATURE_SETS``).
+        reward: the training reward; ``None`` uses the env's reward unchanged.
+        max_cycles, render_mode, env_options: passed to ``formation_env.parallel_env``.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        scenario: Any = "paper-2",
+        follower: str = "follower_1",
+        leader: str | PolicyFactory = "pd",
+        others: str | PolicyFactory = "pd",
+        features: str = "relative",
+        reward: TrainReward | None = TrainReward(),
+        max_cycles: int | None = None,
+        render_mode: str | None = None,
+        env_options: dict | None = None,
+    ) -> None:
+        self.env = formation_env.parallel_env(scenario, max_cycles=max_cycles, render_mode=render_mode,
+                                              **(env_options or {}))
+        if follower not in self.env.possible_agents[1:]:
+            raise ValueError(f"follower must be one of {self.env.possible_agents[1:]}, got {follower!r}")
+        self.follower = follower
+        self.render_mode = render_mode
+        fixed = {"leader": make_fixed_policies(leader, self.env)["leader"]}
+        if len(self.env.possible_agents) > 2:
+            other = make_fixed_policies(others, self.env)
+            fixed.update({a: other[a] for a in self.env.possible_agents[1:] if a != follower})
+        self.fixed = fixed
+        self.features = FollowerFeatures(self.env.observation_layout(follower), features)
+        self.observation_space = self.features.space
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.reward_fn = reward
+        self._obs: dict[str, np.ndarray] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, infos = self.env.reset(seed=seed, options=options)
+        for policy in self.fixed.values():
+            _reset_policy(policy)
+        self._obs = obs
+        return self.features(obs[self.follower]), dict(infos[self.follower])
+
+    def step(self, action: np.ndarray):
+        if not self.env.agents:
+            raise RuntimeError("step() before reset() or after the episode ended; call reset()")
+        act = {a: policy(self._obs[a]) for a, policy in self.fixed.items()}
+        act[self.follower] = np.asarray(action, dtype=np.float32)
+        obs, rew, term, trunc, info = self.env.step(act)
+        self._obs = obs
+        terminated = bool(term[self.follower])
+        truncated = bool(trunc[self.follower]) and not terminated
+        f_info = dict(info[self.follower])
+        r = rew[self.follower]
+        if self.reward_fn is not None:
+            r = self.reward_fn(r, f_info["formation_error"], terminated)
+        return self.features(obs[self.follower]), float(r), terminated, truncated, f_info
+
+    def render(self):
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()

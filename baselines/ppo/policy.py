@@ -1,0 +1,161 @@
+"""Saved PPO follower policies: one self-contained zip, loaded as ``policy(obs) -> action`` for every follower.
+
+A saved policy is the SB3 ``PPO.save`` zip with one more member, ``formation_ppo.json``: the feature set, the
+observation-normalisation statistics (when training used ``VecNormalize``), the scenario and training settings.
+SB3 ignores the extra member, so the file still loads with ``PPO.load``.
+
+At run time the actor is evaluated in numpy (the SB3 MLP's weights copied out): deterministic mean action, clipped
+to the box. That costs a few microseconds per call, where ``model.predict`` costs a few hundred.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.ppo.features import FollowerFeatures
+
+META_NAME = "formation_ppo.json"
+SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
+SHIPPED_POLICY = SHIPPED_DIR / "paper2_follower_ppo.zip"
+
+
+def save_policy(model: Any, path: str | Path, meta: dict, obs_rms: Any = None) -> Path:
+    """``model.save(path)`` plus the metadata member (and ``obs_rms`` mean/var/clip if given)."""
+    path = Path(path)
+    if path.suffix != ".zip":
+        path = path.with_suffix(".zip")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    meta = dict(meta)
+    if obs_rms is not None:
+        meta["obs_norm"] = {"mean": obs_rms.mean.tolist(), "var": obs_rms.var.tolist(),
+                            "clip": float(meta.get("clip_obs", 10.0)), "epsilon": 1e-8}
+    with zipfile.ZipFile(path, "a") as zf:
+        zf.writestr(META_NAME, json.dumps(meta, indent=1))
+    return path
+
+
+def read_meta(path: str | Path) -> dict:
+    """The ``formation_ppo.json`` member of a saved policy (``{}`` for a plain SB3 zip)."""
+    with zipfile.ZipFile(path) as zf:
+        if META_NAME not in zf.namelist():
+            return {}
+        return json.loads(zf.read(META_NAME))
+
+
+def resolve_path(path: str | Path | None) -> Path:
+    """``None`` or ``"shipped"`` -> the shipped policy; a run folder -> its ``policy.zip``; else the file."""
+    if path is None or str(path) == "shipped":
+        return SHIPPED_POLICY
+    p = Path(path)
+    if p.is_dir():
+        for name in ("policy.zip", "best_policy.zip"):
+            if (p / name).exists():
+                return p / name
+        raise FileNotFoundError(f"no policy.zip or best_policy.zip in {p}")
+    if not p.exists() and p.with_suffix(".zip").exists():
+        return p.with_suffix(".zip")
+    if not p.exists():
+        raise FileNotFoundError(f"no PPO policy at {p}")
+    return p
+
+
+class NumpyActor:
+    """The deterministic actor of an SB3 ``ActorCriticPolicy`` with an MLP extractor, in numpy."""
+
+    _ACTIVATIONS = {
+        "Tanh": np.tanh,
+        "ReLU": lambda x: np.maximum(x, 0.0),
+        "LeakyReLU": lambda x: np.where(x > 0, x, 0.01 * x),
+        "ELU": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0.0))),
+    }
+
+    def __init__(self, policy: Any) -> None:
+        import torch
+
+        layers: list[tuple[str, Any]] = []
+        for module in policy.mlp_extractor.policy_net:
+            name = type(module).__name__
+            if isinstance(module, torch.nn.Linear):
+                layers.append(("linear", (module.weight.detach().cpu().numpy().astype(np.float64).T,
+                                          module.bias.detach().cpu().numpy().astype(np.float64))))
+            elif name in self._ACTIVATIONS:
+                layers.append(("act", self._ACTIVATIONS[name]))
+            else:
+                raise TypeError(f"NumpyActor: unsupported layer {name}")
+        head = policy.action_net
+        layers.append(("linear", (head.weight.detach().cpu().numpy().astype(np.float64).T,
+                                  head.bias.detach().cpu().numpy().astype(np.float64))))
+        self.layers = layers
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        h = np.asarray(x, dtype=np.float64)
+        for kind, p in self.layers:
+            h = h @ p[0] + p[1] if kind == "linear" else p(h)
+        return h
+
+
+class PPOFollowerPolicy:
+    """``policy(obs) -> action`` for one follower from a shared PPO actor (``policy.last_stats["solve_time"]``)."""
+
+    def __init__(self, actor: NumpyActor, features: FollowerFeatures, obs_norm: dict | None = None) -> None:
+        self.actor = actor
+        self.features = features
+        self.last_stats: dict = {}
+        self._norm = None
+        if obs_norm:
+            mean = np.asarray(obs_norm["mean"], dtype=np.float64)
+            std = np.sqrt(np.asarray(obs_norm["var"], dtype=np.float64) + obs_norm.get("epsilon", 1e-8))
+            self._norm = (mean, std, float(obs_norm.get("clip", 10.0)))
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        start = time.perf_counter()
+        x = self.features(obs).astype(np.float64)
+        if self._norm is not None:
+            mean, std, clip = self._norm
+            x = np.clip((x - mean) / std, -clip, clip)
+        action = np.clip(self.actor(x), -1.0, 1.0).astype(np.float32)
+        self.last_stats = {"solve_time": time.perf_counter() - start}
+        return action
+
+
+def load_policy(path: str | Path | None = None) -> tuple[Any, dict]:
+    """``(PPO model, meta)`` of a saved policy (``None`` = the shipped one)."""
+    from stable_baselines3 import PPO
+
+    p = resolve_path(path)
+    return PPO.load(p, device="cpu"), read_meta(p)
+
+
+def make_ppo_policies(env: Any, path: str | Path | None = None, leader: str | Any = "pd",
+                      leader_kwargs: dict | None = None) -> dict[str, Any]:
+    """Policies for every agent of ``env``: the saved PPO policy for every follower, a fixed leader.
+
+    Args:
+        env: a ``formation_env.parallel_env`` (its follower layout must match the one the policy was trained on).
+        path: saved policy (``None`` / ``"shipped"`` = the shipped paper-2 follower policy).
+        leader: ``"pd"``, ``"nmpc"``, ``"hover"`` or a factory ``env -> policies``.
+    """
+    from baselines.ppo.adapters import make_fixed_policies
+
+    model, meta = load_policy(path)
+    base = getattr(env, "unwrapped", env)
+    followers = base.possible_agents[1:]
+    features = FollowerFeatures(base.observation_layout(followers[0]), meta.get("features", "relative"))
+    expected = model.observation_space.shape
+    if expected != (features.size,):
+        raise ValueError(f"policy {resolve_path(path)} expects observations of shape {expected}, the env's "
+                         f"features have shape {(features.size,)} (trained with other env options?)")
+    actor = NumpyActor(model.policy)
+    policies: dict[str, Any] = {f: PPOFollowerPolicy(actor, features, meta.get("obs_norm")) for f in followers}
+    policies["leader"] = make_fixed_policies(leader, env, **(leader_kwargs or {}))["leader"]
+    return policies

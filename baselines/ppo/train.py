@@ -1,0 +1,521 @@
+"""Train a parameter-shared PPO follower policy (stable-baselines3) on the formation env.
+
+``formation-env train --scenario paper-2 --timesteps 3000000 --seed 0 --out runs/NAME``
+
+The run folder holds::
+
+    config.json                 the TrainConfig (a resumed run reads it back)
+    checkpoints/ppo_<steps>.zip periodic checkpoints (also written when the run is interrupted: Ctrl-C / SIGTERM)
+    tb/                         TensorBoard logs (rollout/*, train/*, eval/formation_rms_cm, eval/reached_pct ...)
+    eval.csv, train.csv         the evaluation callback's and the rollouts' figures against timesteps
+    best_policy.zip             the policy with the best evaluation so far
+    policy.zip                  the final policy
+    training_curve.png          training return and evaluation formation error against timesteps
+    profile.json                wall time split (env stepping vs. the rest), from the adapter's timers
+
+``--resume`` continues from the newest checkpoint (same config; ``--timesteps`` is the new total). Saved policies are
+self-contained (``baselines.ppo.policy``). Optional warm start (``bc_samples > 0``): before PPO, the actor is fitted
+to the simple baseline's actions (behaviour cloning on PD rollouts with perturbed actions, DART-style) and the critic
+to the discounted training returns of those rollouts; PPO then improves on it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import signal
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.ppo.adapters import SharedFollowerVecEnv, TrainReward, make_fixed_policies
+from baselines.ppo.features import FollowerFeatures
+from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, save_policy
+
+CHECKPOINT_RE = re.compile(r"ppo_(\d+)\.zip$")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on (saved as ``config.json`` in the run folder).
+
+    Attributes:
+        scenario: built-in scenario name.
+        timesteps: total environment steps of one follower slot summed over slots (SB3 ``total_timesteps``).
+        seed: seed of the formations, the policy initialisation and the evaluation episodes.
+        leader: fixed leader during training: ``pd`` (default, cheap) or ``nmpc``.
+        n_envs: formations stepped side by side (each contributes M follower slots to the VecEnv).
+        features: follower feature set (``relative`` or ``raw``).
+        normalize_obs: wrap the VecEnv in SB3's ``VecNormalize`` (observations only); the statistics are saved
+            inside the policy file.
+        max_cycles: training episode length (None = the scenario's 800 steps).
+        env_clip, alive_bonus, formation_l1, crash_penalty: the ``TrainReward``.
+        n_steps ... activation: PPO hyper-parameters (``n_steps`` per slot and rollout).
+        bc_samples: follower samples of the behaviour-cloning warm start (0 = PPO from scratch).
+        bc_epochs, bc_noise: BC epochs, std of the perturbation added to the PD actions while collecting.
+        checkpoint_every, eval_every: in timesteps; eval_episodes: episodes per evaluation (PD leader unless
+            ``leader`` is nmpc).
+        threads: torch threads (1 on a shared 2-core machine).
+    """
+
+    scenario: str = "paper-2"
+    timesteps: int = 3_000_000
+    seed: int = 0
+    leader: str = "pd"
+    n_envs: int = 2
+    features: str = "relative"
+    normalize_obs: bool = False
+    max_cycles: int | None = None
+    env_clip: float = 1.0
+    alive_bonus: float = 1.0
+    formation_l1: float = 1.0
+    crash_penalty: float = 0.0
+    n_steps: int = 1024
+    batch_size: int = 512
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    log_std_init: float = -2.0
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    activation: str = "tanh"
+    bc_samples: int = 0
+    bc_epochs: int = 30
+    bc_noise: float = 0.05
+    checkpoint_every: int = 200_000
+    eval_every: int = 200_000
+    eval_episodes: int = 4
+    threads: int = 1
+
+    def reward(self) -> TrainReward:
+        return TrainReward(env_clip=self.env_clip, alive_bonus=self.alive_bonus, formation_l1=self.formation_l1,
+                           crash_penalty=self.crash_penalty)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TrainConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig field(s) {unknown}; valid: {sorted(names)}")
+        return cls(**data)
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+
+
+def latest_checkpoint(out: str | Path) -> Path | None:
+    """The newest ``checkpoints/ppo_<steps>.zip`` of a run folder, or None."""
+    folder = Path(out) / "checkpoints"
+    if not folder.is_dir():
+        return None
+    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := CHECKPOINT_RE.search(p.name))]
+    return max(found)[1] if found else None
+
+
+class TimedVecEnv(SharedFollowerVecEnv):
+    """``SharedFollowerVecEnv`` that accumulates the wall time spent in ``step_wait`` / ``reset`` (the env side)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.env_time = 0.0
+        self.env_steps = 0
+
+    def step_wait(self):
+        start = time.perf_counter()
+        out = super().step_wait()
+        self.env_time += time.perf_counter() - start
+        self.env_steps += 1
+        return out
+
+    def reset(self):
+        start = time.perf_counter()
+        out = super().reset()
+        self.env_time += time.perf_counter() - start
+        return out
+
+
+def _meta(cfg: TrainConfig, num_timesteps: int) -> dict:
+    return {"format": 1, "features": cfg.features, "scenario": cfg.scenario, "leader": cfg.leader,
+            "timesteps": int(num_timesteps), "reward": cfg.reward().as_dict(), "normalize_obs": cfg.normalize_obs,
+            "clip_obs": 10.0, "train_config": asdict(cfg)}
+
+
+def _obs_rms(venv: Any) -> Any:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    return venv.obs_rms if isinstance(venv, VecNormalize) else None
+
+
+def _make_venv(cfg: TrainConfig, seed: int):
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    raw = TimedVecEnv(cfg.scenario, n_envs=cfg.n_envs, leader=cfg.leader, features=cfg.features,
+                      reward=cfg.reward(), max_cycles=cfg.max_cycles, seed=seed)
+    venv = VecMonitor(raw)
+    if cfg.normalize_obs:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=cfg.gamma)
+    return venv, raw
+
+
+def _policy_kwargs(cfg: TrainConfig) -> dict:
+    import torch
+
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
+    return {"log_std_init": cfg.log_std_init, "activation_fn": act,
+            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)}}
+
+
+def evaluation_policies(model: Any, env: Any, cfg: TrainConfig, obs_rms: Any, leader_policies: dict) -> dict:
+    """Deterministic follower policies from the current ``model`` (numpy actor) plus the given leader."""
+    base = getattr(env, "unwrapped", env)
+    followers = base.possible_agents[1:]
+    features = FollowerFeatures(base.observation_layout(followers[0]), cfg.features)
+    norm = None
+    if obs_rms is not None:
+        norm = {"mean": obs_rms.mean.tolist(), "var": obs_rms.var.tolist(), "clip": 10.0}
+    actor = NumpyActor(model.policy)
+    policies = {f: PPOFollowerPolicy(actor, features, norm) for f in followers}
+    policies["leader"] = leader_policies["leader"]
+    return policies
+
+
+# ---------------------------------------------------------------------------------------------- callbacks
+
+
+def _callbacks(cfg: TrainConfig, out: Path, raw_env: TimedVecEnv):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    import formation_env
+    from baselines.evaluate import episode_metrics, summarise
+    from baselines.rollout import run_episode
+
+    class FormationCallback(BaseCallback):
+        """Checkpoints, evaluation (formation error, to TensorBoard and eval.csv), train.csv, best policy."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_ckpt = 0
+            self.next_eval = 0
+            self.best = math.inf
+            self.eval_env = formation_env.parallel_env(cfg.scenario, max_cycles=cfg.max_cycles)
+            self.eval_leader = make_fixed_policies(cfg.leader, self.eval_env)
+            self.start = time.time()
+
+        def _on_training_start(self) -> None:
+            n = self.model.num_timesteps
+            self.next_ckpt = (n // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+            self.next_eval = (n // cfg.eval_every + 1) * cfg.eval_every if n else 0
+            best_file = out / "best.json"
+            if best_file.exists():
+                self.best = json.loads(best_file.read_text())["score"]
+
+        def _on_step(self) -> bool:
+            n = self.model.num_timesteps
+            if n >= self.next_ckpt:
+                save_checkpoint(self.model, cfg, out)
+                self.next_ckpt += cfg.checkpoint_every
+            if n >= self.next_eval:
+                self.evaluate()
+                self.next_eval += cfg.eval_every
+            return True
+
+        def _on_rollout_end(self) -> None:
+            buf = self.model.ep_info_buffer
+            if not buf:
+                return
+            row = {"timesteps": self.model.num_timesteps, "wall_s": round(time.time() - self.start, 1),
+                   "ep_return": float(np.mean([e["r"] for e in buf])),
+                   "ep_length": float(np.mean([e["l"] for e in buf]))}
+            _append_csv(out / "train.csv", row)
+
+        def evaluate(self) -> None:
+            policies = evaluation_policies(self.model, self.eval_env, cfg, _obs_rms(self.training_env),
+                                           self.eval_leader)
+            metrics = []
+            for i in range(cfg.eval_episodes):
+                traj = run_episode(self.eval_env, policies, seed=10_000 + cfg.seed + i)
+                metrics.append(episode_metrics(traj, self.eval_env, 10_000 + cfg.seed + i))
+            s = summarise(metrics)
+            # score: final RMS with a crash counted as 1 m; lower is better
+            score = float(np.mean([1.0 if m.crashed else m.final_rms for m in metrics]))
+            for key in ("final_rms_cm", "reached_pct", "time_to_formation_s", "crashes", "speed_violation_pct",
+                        "connected_pct"):
+                value = s[key]
+                if np.isfinite(value):
+                    self.logger.record(f"eval/{key}", value)
+            self.logger.record("eval/mean_error_cm", 100 * float(np.mean([m.mean_error for m in metrics])))
+            self.logger.record("eval/episode_steps", float(np.mean([m.steps for m in metrics])))
+            row = {"timesteps": self.model.num_timesteps, "wall_s": round(time.time() - self.start, 1),
+                   "score_m": score, **{k: s[k] for k in ("final_rms_cm", "reached_pct", "time_to_formation_s",
+                                                          "crashes", "speed_violation_pct", "connected_pct")},
+                   "mean_error_cm": 100 * float(np.mean([m.mean_error for m in metrics])),
+                   "episode_steps": float(np.mean([m.steps for m in metrics]))}
+            _append_csv(out / "eval.csv", row)
+            if self.verbose or True:
+                print(f"[eval] {row['timesteps']:>9d} steps  final RMS {row['final_rms_cm']:.2f} cm  "
+                      f"reached {row['reached_pct']:.0f} %  crashes {row['crashes']}  steps {row['episode_steps']:.0f}",
+                      flush=True)
+            if score < self.best:
+                self.best = score
+                save_policy(self.model, out / "best_policy.zip", _meta(cfg, self.model.num_timesteps),
+                            _obs_rms(self.training_env))
+                (out / "best.json").write_text(json.dumps({"score": score, "timesteps": self.model.num_timesteps}))
+
+    return FormationCallback()
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def save_checkpoint(model: Any, cfg: TrainConfig, out: Path, keep: int = 5) -> Path:
+    """``checkpoints/ppo_<steps>.zip`` (a self-contained policy file; PPO.load resumes from it)."""
+    folder = out / "checkpoints"
+    path = save_policy(model, folder / f"ppo_{model.num_timesteps:010d}.zip", _meta(cfg, model.num_timesteps),
+                       _obs_rms(model.get_env()))
+    old = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := CHECKPOINT_RE.search(p.name)))
+    for _, p in old[:-keep]:
+        p.unlink(missing_ok=True)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------- BC warm start
+
+
+def collect_demonstrations(cfg: TrainConfig, n_samples: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Follower (features, PD action, discounted training return) from PD-flown episodes with perturbed actions."""
+    import formation_env
+
+    env = formation_env.parallel_env(cfg.scenario, max_cycles=cfg.max_cycles)
+    followers = env.possible_agents[1:]
+    features = FollowerFeatures(env.observation_layout(followers[0]), cfg.features)
+    pd = make_fixed_policies("pd", env)
+    leader = make_fixed_policies(cfg.leader, env)["leader"] if cfg.leader != "pd" else pd["leader"]
+    reward = cfg.reward()
+    rng = np.random.default_rng(seed)
+    xs, ys, gs = [], [], []
+    episode = 0
+    while sum(len(x) for x in xs) < n_samples:
+        obs, _ = env.reset(seed=seed + episode)
+        for p in pd.values():
+            p.reset()
+        leader.reset() if hasattr(leader, "reset") else None
+        noise = cfg.bc_noise * rng.uniform(0.0, 2.0)  # vary the perturbation per episode
+        ep_x, ep_y, ep_r = [], [], []
+        while env.agents:
+            act = {"leader": leader(obs["leader"])}
+            labels = np.stack([pd[f](obs[f]) for f in followers])
+            ep_x.append(features(np.stack([obs[f] for f in followers])))
+            ep_y.append(labels)
+            executed = np.clip(labels + noise * rng.standard_normal(labels.shape), -1, 1).astype(np.float32)
+            act.update({f: executed[j] for j, f in enumerate(followers)})
+            obs, rew, term, trunc, info = env.step(act)
+            terminated = bool(term["leader"])
+            ep_r.append([reward(rew[f], info[f]["formation_error"], terminated) for f in followers])
+        r = np.asarray(ep_r)
+        g = np.zeros_like(r)
+        tail = r[-1] * cfg.gamma / (1 - cfg.gamma) if not terminated else np.zeros(r.shape[1])
+        for k in range(len(r) - 1, -1, -1):
+            tail = r[k] + cfg.gamma * tail
+            g[k] = tail
+        xs.append(np.concatenate(ep_x))
+        ys.append(np.concatenate(ep_y))
+        gs.append(g.reshape(-1))
+        episode += 1
+    # rows were stacked step-major (step, follower); returns were (step, follower) too
+    return np.concatenate(xs)[:n_samples], np.concatenate(ys)[:n_samples], np.concatenate(gs)[:n_samples]
+
+
+def behaviour_clone(model: Any, venv: Any, cfg: TrainConfig, seed: int, log=print) -> dict:
+    """Fit the actor mean to PD actions and the critic to the returns (see module docstring)."""
+    import torch
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    start = time.time()
+    x, y, g = collect_demonstrations(cfg, cfg.bc_samples, seed)
+    collect_s = time.time() - start
+    if isinstance(venv, VecNormalize):
+        venv.obs_rms.update(x)
+        x = venv.normalize_obs(x)
+    policy = model.policy
+    xt = torch.as_tensor(x, dtype=torch.float32)
+    yt = torch.as_tensor(y, dtype=torch.float32)
+    gt = torch.as_tensor(g, dtype=torch.float32)
+    g_scale = float(gt.std() + 1e-6)
+    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(seed)
+    n = len(xt)
+    for epoch in range(cfg.bc_epochs):
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for i in range(0, n, 512):
+            idx = perm[i : i + 512]
+            feats = policy.extract_features(xt[idx], policy.pi_features_extractor)
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(feats))
+            value = policy.value_net(policy.mlp_extractor.forward_critic(feats)).squeeze(-1)
+            loss_pi = torch.mean((mean - yt[idx]) ** 2)
+            loss_v = torch.mean(((value - gt[idx]) / g_scale) ** 2)
+            loss = loss_pi + 0.1 * loss_v
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss_pi.detach()) * len(idx)
+        if epoch == cfg.bc_epochs - 1 or epoch % 10 == 0:
+            log(f"[bc] epoch {epoch + 1}/{cfg.bc_epochs}: action MSE {total / n:.2e}")
+    return {"bc_samples": n, "bc_collect_s": collect_s, "bc_total_s": time.time() - start,
+            "bc_action_mse": total / n}
+
+
+# ---------------------------------------------------------------------------------------------- training
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar: bool = True, verbose: int = 0,
+          log=print, callbacks: list | None = None) -> Path:
+    """Train (or resume) a run in ``out``; returns the path of the final ``policy.zip``.
+
+    An interruption (Ctrl-C, SIGTERM) writes a checkpoint first, then re-raises ``KeyboardInterrupt``;
+    ``resume=True`` continues from the newest checkpoint. ``callbacks``: extra SB3 callbacks.
+    """
+    import torch
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = latest_checkpoint(out) if resume else None
+    if resume and ckpt is None:
+        log(f"no checkpoint in {out / 'checkpoints'}; starting a new run")
+    if ckpt is not None:
+        saved = TrainConfig.from_dict(json.loads((out / "config.json").read_text()))
+        saved.timesteps = cfg.timesteps
+        cfg = saved
+    (out / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
+
+    start_wall = time.time()
+    if ckpt is not None:
+        from baselines.ppo.policy import read_meta
+
+        done = int(CHECKPOINT_RE.search(ckpt.name).group(1))
+        venv, raw = _make_venv(cfg, seed=cfg.seed + done)  # fresh initial conditions after a resume
+        meta = read_meta(ckpt)
+        if cfg.normalize_obs and meta.get("obs_norm"):
+            venv.obs_rms.mean = np.asarray(meta["obs_norm"]["mean"])
+            venv.obs_rms.var = np.asarray(meta["obs_norm"]["var"])
+        model = PPO.load(ckpt, env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+        log(f"resuming from {ckpt} ({model.num_timesteps} steps)")
+        bc_stats = {}
+    else:
+        venv, raw = _make_venv(cfg, seed=cfg.seed)
+        model = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
+                    learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+                    clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef,
+                    max_grad_norm=cfg.max_grad_norm, policy_kwargs=_policy_kwargs(cfg), seed=cfg.seed,
+                    device="cpu", verbose=verbose, tensorboard_log=str(out / "tb"))
+        bc_stats = behaviour_clone(model, venv, cfg, cfg.seed + 50_000, log=log) if cfg.bc_samples > 0 else {}
+    callback = [_callbacks(cfg, out, raw), *(callbacks or [])]
+    remaining = cfg.timesteps - model.num_timesteps
+    interrupted = False
+
+    def _sigterm(signum, frame):  # SIGTERM -> the same path as Ctrl-C
+        raise KeyboardInterrupt
+
+    old_handler = signal.signal(signal.SIGTERM, _sigterm) if os.name == "posix" else None
+    learn_start = time.time()
+    try:
+        if remaining > 0:
+            model.learn(remaining, callback=callback, reset_num_timesteps=False, tb_log_name="PPO",
+                        progress_bar=progress_bar)
+    except KeyboardInterrupt:
+        interrupted = True
+        path = save_checkpoint(model, cfg, out)
+        log(f"interrupted at {model.num_timesteps} steps; checkpoint {path}; continue with --resume")
+    finally:
+        if old_handler is not None:
+            signal.signal(signal.SIGTERM, old_handler)
+    learn_s = time.time() - learn_start
+    profile = {"learn_wall_s": learn_s, "env_wall_s": raw.env_time, "env_share": raw.env_time / max(learn_s, 1e-9),
+               "vec_steps": raw.env_steps, "timesteps": int(model.num_timesteps),
+               "total_wall_s": time.time() - start_wall, **bc_stats}
+    (out / "profile.json").write_text(json.dumps(profile, indent=1))
+    if interrupted:
+        venv.close()
+        raise KeyboardInterrupt
+    save_checkpoint(model, cfg, out)
+    final = save_policy(model, out / "policy.zip", _meta(cfg, model.num_timesteps), _obs_rms(venv))
+    try:
+        plot_training_curve(out)
+    except Exception as exc:  # plotting is optional (matplotlib)
+        log(f"training curve not plotted: {exc}")
+    venv.close()
+    log(f"saved {final} ({model.num_timesteps} steps, {learn_s:.0f} s learning, env share "
+        f"{100 * profile['env_share']:.1f} %)")
+    return final
+
+
+def plot_training_curve(out: str | Path, path: str | Path | None = None) -> Path:
+    """``training_curve.png``: training episode return, and evaluation formation error / reached share."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    path = Path(path) if path is not None else out / "training_curve.png"
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    if (out / "train.csv").exists():
+        tr = _read_csv(out / "train.csv")
+        ax1.plot(tr["timesteps"], tr["ep_return"], lw=1)
+        ax1b = ax1.twinx()
+        ax1b.plot(tr["timesteps"], tr["ep_length"], color="tab:gray", lw=0.8, ls=":")
+        ax1b.set_ylabel("episode length [steps] (dotted)")
+    ax1.set_ylabel("training return (shaped)")
+    ax1.grid(alpha=0.3)
+    if (out / "eval.csv").exists():
+        ev = _read_csv(out / "eval.csv")
+        ax2.plot(ev["timesteps"], ev["mean_error_cm"], "o-", ms=3, label="mean formation error [cm]")
+        ax2.plot(ev["timesteps"], ev["final_rms_cm"], "s-", ms=3, label="final RMS error [cm]")
+        ax2.axhline(5.0, color="k", ls="--", lw=0.8, label="5 cm")
+        ax2.set_yscale("log")
+        ax2b = ax2.twinx()
+        ax2b.plot(ev["timesteps"], ev["reached_pct"], "^:", color="tab:green", ms=3)
+        ax2b.set_ylabel("reached formation [%] (green)")
+        ax2b.set_ylim(-5, 105)
+        ax2.legend(fontsize=8, loc="upper right")
+    ax2.set_xlabel("timesteps (follower slots)")
+    ax2.set_ylabel("evaluation (deterministic)")
+    ax2.grid(alpha=0.3, which="both")
+    fig.suptitle(f"PPO training: {out.name}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    out: dict[str, np.ndarray] = {}
+    for key in rows[0]:
+        vals = []
+        for r in rows:
+            try:
+                vals.append(float(r[key]))
+            except (TypeError, ValueError):
+                vals.append(float("nan"))
+        out[key] = np.asarray(vals)
+    return out

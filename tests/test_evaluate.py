@@ -1,0 +1,112 @@
+"""``baselines.evaluate``: same seeds for every controller, the table (md + csv), the plots, the CLI, errors."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from baselines import evaluate as ev  # noqa: E402
+from baselines.ppo.train import TrainConfig, train  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    out = tmp_path_factory.mktemp("evalrun")
+    cfg = TrainConfig(timesteps=1024, n_envs=1, n_steps=256, batch_size=256, n_epochs=1, max_cycles=50,
+                      checkpoint_every=10_000, eval_every=10_000)
+    return train(cfg, out, progress_bar=False, log=lambda *_: None)
+
+
+def test_evaluate_two_short_episodes_writes_table_and_plots(tmp_path, tiny_policy):
+    out = tmp_path / "eval"
+    result = ev.evaluate(f"pd,ppo:{tiny_policy},hover", scenario="paper-2", episodes=2, seed=3, out=out,
+                         max_cycles=40, leaders="pd", log=None)
+    for name in ("table.md", "table.csv", "episodes.csv", "trajectories.png", "formation_error.png"):
+        assert (out / name).exists() and (out / name).stat().st_size > 0, name
+    labels = [r["controller"] for r in result.rows]
+    assert labels == ["pd", f"ppo:{tiny_policy.name}", "hover"]
+    md = (out / "table.md").read_text()
+    assert "| controller | leader |" in md and "final RMS error [cm]" in md and "seeds 3..4" in md
+    with (out / "table.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 3 and rows[0]["leader"] == "pd" and float(rows[0]["episodes"]) == 2
+    with (out / "episodes.csv").open() as fh:
+        episodes = list(csv.DictReader(fh))
+    assert [int(e["seed"]) for e in episodes] == [3, 4] * 3
+    # every controller starts from the same initial conditions
+    starts = [[t.positions[0] for t in trajs] for trajs in result.trajectories.values()]
+    for other in starts[1:]:
+        np.testing.assert_array_equal(np.stack(other), np.stack(starts[0]))
+    pd_row = result.rows[0]
+    assert pd_row["crashes"] == 0 and pd_row["connected_pct"] == 100.0
+    assert pd_row["follower_compute_ms"] > 0 and np.isfinite(pd_row["final_rms_cm"])
+
+
+def test_episode_metrics_definitions():
+    import formation_env
+    from baselines.pd import make_pd_policies
+    from baselines.rollout import run_episode
+
+    env = formation_env.parallel_env("paper-2", max_cycles=200)
+    traj = run_episode(env, make_pd_policies(env), seed=0)
+    m = ev.episode_metrics(traj, env, 0)
+    assert m.steps == 200 and not m.crashed
+    # final RMS over the last quarter (50 steps + the boundary sample)
+    keep = traj.t >= traj.t[-1] - 0.25 * 200 * 0.05
+    assert m.final_rms == pytest.approx(np.sqrt(np.mean(traj.formation_error[keep] ** 2)))
+    inside = (traj.formation_error < 0.05).all(axis=1)
+    assert m.reached == bool(inside[-1])
+    if m.reached:
+        k = int(round(m.time_to_formation / 0.05))
+        assert inside[k:].all() and (k == 0 or not inside[k - 1])
+    assert 0 <= m.speed_violations <= 1 and m.effort >= 0
+
+
+def test_controller_parsing_and_errors(monkeypatch):
+    specs = ev.parse_controllers("nmpc, ppo:runs/x ,pd,ppo")
+    assert [(s.kind, s.path) for s in specs] == [("nmpc", None), ("ppo", "runs/x"), ("pd", None), ("ppo", None)]
+    assert [s.label for s in specs] == ["nmpc", "ppo:x", "pd", "ppo"]
+    with pytest.raises(ValueError, match="unknown controller"):
+        ev.parse_controllers("lqr")
+    with pytest.raises(ValueError, match="takes no path"):
+        ev.parse_controllers("pd:foo")
+    with pytest.raises(ValueError, match="unknown leader"):
+        ev.evaluate("pd", episodes=1, max_cycles=5, leaders="lqr", out=None, log=None)
+    with pytest.raises(FileNotFoundError):
+        ev.evaluate("ppo:/nonexistent/policy.zip", episodes=1, max_cycles=5, leaders="pd", out=None, log=None)
+    monkeypatch.setattr(ev, "nmpc_available", lambda: False)
+    monkeypatch.setitem(__import__("sys").modules, "baselines.nmpc", None)
+    with pytest.raises(RuntimeError, match="nmpc"):
+        ev.evaluate("nmpc,pd", episodes=1, max_cycles=5, leaders="pd", out=None, log=None)
+    # without the NMPC the default leader is pd only
+    res = ev.evaluate("pd", episodes=1, max_cycles=5, out=None, log=None)
+    assert [r["leader"] for r in res.rows] == ["pd"]
+
+
+def test_evaluate_command_cli(tmp_path, tiny_policy):
+    from click.testing import CliRunner
+
+    from baselines.ppo.commands import evaluate_command
+
+    out = tmp_path / "cli"
+    res = CliRunner().invoke(evaluate_command, ["--controllers", f"pd,ppo:{tiny_policy}", "--episodes", "2",
+                                                "--max-cycles", "30", "--leaders", "pd", "--out", str(out),
+                                                "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "| controller |" in res.output and (out / "table.csv").exists()
+    bad = CliRunner().invoke(evaluate_command, ["--controllers", "lqr", "--out", str(out), "--no-progress"])
+    assert bad.exit_code != 0 and "unknown controller" in bad.output
+
+
+@pytest.mark.slow
+def test_evaluate_nmpc_short_episode(tmp_path):
+    if not ev.nmpc_available():
+        pytest.skip("baselines.nmpc.make_policies not available")
+    res = ev.evaluate("nmpc,ppo,pd", episodes=1, max_cycles=40, leaders="nmpc,pd", out=tmp_path, log=None)
+    assert {(r["controller"], r["leader"]) for r in res.rows} >= {("nmpc", "nmpc"), ("ppo", "pd")}
+    nmpc_row = next(r for r in res.rows if r["controller"] == "nmpc")
+    assert nmpc_row["follower_compute_ms"] > 0

@@ -1,0 +1,130 @@
+"""A tiny PPO training run: saves, loads, resumes, survives an interruption; the saved-policy format; the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import formation_env  # noqa: E402
+from baselines.ppo.policy import make_ppo_policies, read_meta  # noqa: E402
+from baselines.ppo.train import TrainConfig, latest_checkpoint, train  # noqa: E402
+
+
+def tiny_config(**kw) -> TrainConfig:
+    base = dict(timesteps=2048, n_envs=1, n_steps=256, batch_size=256, n_epochs=2, max_cycles=60,
+                checkpoint_every=1024, eval_every=1024, eval_episodes=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _fly(policies, steps=20):
+    env = formation_env.parallel_env("paper-2", max_cycles=steps)
+    obs, _ = env.reset(seed=0)
+    while env.agents:
+        obs, *_ = env.step({a: policies[a](obs[a]) for a in env.agents})
+    return env
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    path = train(tiny_config(), out, progress_bar=False, log=lambda *_: None)
+    return out, path
+
+
+def test_tiny_run_saves_its_files(tiny_run):
+    out, path = tiny_run
+    assert path == out / "policy.zip" and path.exists()
+    for name in ("config.json", "eval.csv", "train.csv", "profile.json", "best_policy.zip", "training_curve.png"):
+        assert (out / name).exists(), name
+    assert any((out / "tb").rglob("events.out.tfevents*"))
+    ckpt = latest_checkpoint(out)
+    assert ckpt is not None and ckpt.name == "ppo_0000002048.zip"
+    meta = read_meta(path)
+    assert meta["features"] == "relative" and meta["timesteps"] == 2048 and meta["scenario"] == "paper-2"
+    profile = json.loads((out / "profile.json").read_text())
+    assert 0 < profile["env_share"] < 1
+
+
+def test_saved_policy_loads_with_sb3_and_numpy_actor_matches_predict(tiny_run):
+    from stable_baselines3 import PPO
+
+    out, path = tiny_run
+    model = PPO.load(path, device="cpu")  # the extra metadata member does not bother SB3
+    env = formation_env.parallel_env("paper-2")
+    policies = make_ppo_policies(env, path, leader="hover")
+    assert set(policies) == set(env.possible_agents)
+    obs, _ = env.reset(seed=2)
+    feats = policies["follower_1"].features(obs["follower_1"])
+    expected, _ = model.predict(feats, deterministic=True)
+    np.testing.assert_allclose(policies["follower_1"](obs["follower_1"]), np.clip(expected, -1, 1), atol=1e-5)
+    assert policies["follower_1"].last_stats["solve_time"] > 0
+    _fly(policies)
+    # a run folder resolves to its policy.zip
+    assert make_ppo_policies(env, out, leader="hover")["follower_2"].features.size == feats.size
+
+
+def test_resume_continues_from_the_latest_checkpoint(tiny_run, tmp_path):
+    import shutil
+
+    out, _ = tiny_run
+    run = tmp_path / "resumed"
+    shutil.copytree(out, run)
+    train(tiny_config(timesteps=3072), run, resume=True, progress_bar=False, log=lambda *_: None)
+    assert latest_checkpoint(run).name == "ppo_0000003072.zip"
+    assert read_meta(run / "policy.zip")["timesteps"] == 3072
+    rows = (run / "train.csv").read_text().strip().splitlines()
+    assert int(rows[-1].split(",")[0]) == 3072
+
+
+def test_interrupted_run_leaves_a_resumable_checkpoint(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= 700:
+                raise KeyboardInterrupt
+            return True
+
+    run = tmp_path / "interrupted"
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_config(checkpoint_every=10_000, eval_every=10_000), run, progress_bar=False,
+              log=lambda *_: None, callbacks=[Interrupt()])
+    ckpt = latest_checkpoint(run)
+    assert ckpt is not None and 700 <= int(ckpt.stem.split("_")[1]) < 2048
+    assert not (run / "policy.zip").exists()
+    path = train(tiny_config(timesteps=1024, checkpoint_every=10_000, eval_every=10_000), run, resume=True,
+                 progress_bar=False, log=lambda *_: None)
+    assert read_meta(path)["timesteps"] >= 1024  # SB3 finishes its rollout
+
+
+def test_behaviour_cloning_warm_start_and_vecnormalize(tmp_path):
+    cfg = tiny_config(timesteps=512, bc_samples=600, bc_epochs=2, normalize_obs=True, eval_every=10_000)
+    path = train(cfg, tmp_path / "bc", progress_bar=False, log=lambda *_: None)
+    meta = read_meta(path)
+    assert len(meta["obs_norm"]["mean"]) == 27
+    profile = json.loads((tmp_path / "bc" / "profile.json").read_text())
+    assert profile["bc_samples"] == 600
+    _fly(make_ppo_policies(formation_env.parallel_env("paper-2"), path, leader="pd"))
+
+
+def test_train_command_cli(tmp_path):
+    from click.testing import CliRunner
+
+    from baselines.ppo.commands import evaluate_command, train_command
+
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    res = runner.invoke(train_command, ["--timesteps", "2048", "--n-envs", "1", "--max-cycles", "50", "--out",
+                                        str(out), "--no-progress", "--eval-every", "100000"])
+    assert res.exit_code == 0, res.output
+    assert (out / "policy.zip").exists()
+    res = runner.invoke(train_command, ["--timesteps", "4096", "--n-envs", "1", "--out", str(out), "--resume",
+                                        "--no-progress", "--eval-every", "100000"])
+    assert res.exit_code == 0, res.output
+    assert "resuming from" in res.output and read_meta(out / "policy.zip")["timesteps"] == 4096
+    assert runner.invoke(evaluate_command, ["--help"]).exit_code == 0
