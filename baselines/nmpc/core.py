@@ -1,0 +1,692 @@
+"""A generic NMPC core shared by the leader and follower controllers.
+
+The optimal control problem (OCP) of one agent, over N stages with inputs u_0..u_{N-1} (physical, eq. 2)::
+
+    min  sum_k ||r(z_k, u_k, p, p_k)||^2 + ||r_N(z_N, p, p_N)||^2 + sum_k (rho1 s_k + rho2 s_k^2)
+    s.t. z_{k+1} = F(z_k, u_k, p, p_k),   z_0 given                 (dynamics, eq. 2, plus the error propagation)
+         u_k in U                                                   (eq. 4, linear in u)
+         ||v(z_{k+1})||^2 - v_max^2 <= s_k,  s_k >= 0               (speed limit, eq. 3, softened with a slack)
+
+``z`` is the quadrotor state augmented with the propagated formation errors (eqs. 14-15 / 18); ``r`` stacks the
+square-root-weighted error vectors so that ``||r||^2`` is the paper's stage cost (eqs. 12 / 17, squared weighted
+norms). Two solvers, selected by ``solver=``:
+
+* ``"rti"`` (default): a real-time iteration (SQP-RTI, Diehl et al. 2005) in single shooting. One Gauss-Newton QP
+  per control step: the residual Jacobian and the condensed Hessian ``J^T J`` are produced by CasADi-generated C
+  (compiled once with the system C compiler, cached on disk by the hash of the generated source), the speed
+  constraint adds its exact curvature ``2 lambda_k Jv_k^T Jv_k`` (plain Gauss-Newton drifts past v_max), and the
+  dense QP (inputs + slacks) is solved by DAQP through ``casadi.conic``. Warm start by shifting the previous plan
+  and multipliers; a few untimed iterations at the first call (at v = 0 the linearised speed constraint has no
+  gradient). Without a C compiler the same functions run in CasADi's virtual machine (slower, same result).
+* ``"ipopt"``: the same OCP in multiple shooting, solved to convergence by IPOPT (exact Hessian): the reference.
+
+Failure handling (both solvers): a failed QP/NLP, a non-finite result, or a solve over ``time_limit`` keeps the
+shifted previous plan (``status="fallback_shift"``); after N such steps, or before any plan exists, hover
+(``status="fallback_hover"``). Every returned input is projected into U. Counted in ``stats``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from baselines.nmpc.model import INPUT_DIM, InputLimits
+
+_FUNCTION_CACHE: dict[str, ca.Function] = {}
+
+
+def cache_dir() -> Path:
+    """Folder for compiled solver code: ``$FORMATION_ENV_CACHE`` or ``~/.cache/formation_env/nmpc``."""
+    root = os.environ.get("FORMATION_ENV_CACHE")
+    path = Path(root) if root else Path.home() / ".cache" / "formation_env"
+    return path / "nmpc"
+
+
+def find_compiler() -> str | None:
+    """The C compiler used for generated code (``$CC``, else gcc / cc / clang on PATH), or None."""
+    candidates = [os.environ.get("CC"), "gcc", "cc", "clang"]
+    for cc in candidates:
+        if cc and shutil.which(cc):
+            return cc
+    return None
+
+
+CFLAGS = ("-O3", "-fPIC", "-shared")
+
+
+def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Function:
+    """Return ``fun`` as compiled C, loaded with ``casadi.external``; cached on disk and in memory.
+
+    The cache key is the SHA-256 of the generated C source, the compiler flags and the CasADi version, so any
+    change of the problem (parameters, weights, horizon, options baked into the code) gives a new build.
+    Raises ``RuntimeError`` when no compiler is available or the build fails.
+    """
+    cc = find_compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set $CC or install gcc)")
+    with tempfile.TemporaryDirectory() as tmp:
+        cname = f"{fun.name()}.c"
+        gen = ca.CodeGenerator(cname)
+        gen.add(fun)
+        gen.generate(tmp + os.sep)
+        source = Path(tmp, cname).read_text()
+        key = hashlib.sha256((source + cc + " ".join(CFLAGS) + ca.__version__).encode()).hexdigest()[:20]
+        if key in _FUNCTION_CACHE:
+            if build_info is not None:
+                build_info.update(cached="memory", build_time=0.0)
+            return _FUNCTION_CACHE[key]
+        folder = cache_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        lib = folder / f"{fun.name()}_{key}.so"
+        t0 = time.perf_counter()
+        cached = "disk"
+        if not lib.exists():
+            cached = "no"
+            tmp_lib = Path(tmp, lib.name)
+            proc = subprocess.run([cc, *CFLAGS, "-o", str(tmp_lib), str(Path(tmp, cname)), "-lm"],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"compiling {cname} failed: {proc.stderr[-2000:]}")
+            # atomic move so that concurrent builders never load a half-written library
+            staged = folder / f".{lib.name}.{os.getpid()}"
+            shutil.copyfile(tmp_lib, staged)
+            os.replace(staged, lib)
+    ext = ca.external(fun.name(), str(lib))
+    if build_info is not None:
+        build_info.update(cached=cached, build_time=time.perf_counter() - t0, library=str(lib))
+    _FUNCTION_CACHE[key] = ext
+    return ext
+
+
+@dataclass(frozen=True)
+class OcpSpec:
+    """Everything that defines one agent's OCP (built by ``follower.py`` / ``leader.py``).
+
+    Attributes:
+        name: identifier used for generated code (a hash is appended).
+        nz, n_p, n_pk: augmented state size, global parameter size, per-stage parameter size.
+        horizon: N.
+        dynamics: ``F(z, u, p, p_k) -> z_next`` (SX Function).
+        residual: ``r(z, u, p, p_k) -> r`` (SX Function), stage cost ||r||^2.
+        terminal: ``r_N(z, p, p_N) -> r`` (SX Function), terminal cost ||r_N||^2.
+        limits: the input set U (eq. 4).
+        v_max: speed limit of eq. 3 on v = z[3:6].
+    """
+
+    name: str
+    nz: int
+    n_p: int
+    n_pk: int
+    horizon: int
+    dynamics: ca.Function
+    residual: ca.Function
+    terminal: ca.Function
+    limits: InputLimits
+    v_max: float
+
+
+@dataclass
+class SolverOptions:
+    """Options of the NMPC solvers.
+
+    Attributes:
+        solver: "rti" (fast SQP-RTI, default), "ipopt" (converged reference) or "auto" (rti if a C compiler
+            exists, else ipopt).
+        compile: compile the RTI functions to C (default True when a compiler exists).
+        qp_solver: conic plugin for the RTI QP ("hpipm", structure-exploiting, default; any sparse conic works).
+        rti_iterations: QP iterations per control step (1 = real-time iteration).
+        startup_iterations: untimed iterations at the first call (zero speed-constraint gradient at v = 0).
+        slack_l1, slack_l2: soft speed-limit penalties rho1, rho2 (units of cost per (m/s)^2 of excess).
+        time_limit: a solve slower than this [s] is reported and its result replaced by the shifted plan
+            (None: no limit).
+        ipopt_options: extra IPOPT options for ``solver="ipopt"``.
+    """
+
+    solver: str = "auto"
+    compile: bool | None = None
+    qp_solver: str = "daqp"
+    rti_iterations: int = 1
+    startup_iterations: int = 10
+    slack_l1: float = 1e3
+    slack_l2: float = 1e5
+    time_limit: float | None = None
+    ipopt_options: dict = field(default_factory=dict)
+
+
+def _resolve_solver(options: SolverOptions) -> tuple[str, bool]:
+    has_cc = find_compiler() is not None
+    solver = options.solver
+    if solver == "auto":
+        solver = "rti" if has_cc else "ipopt"
+    if solver not in ("rti", "ipopt"):
+        raise ValueError(f"unknown solver {options.solver!r}; use 'rti', 'ipopt' or 'auto'")
+    do_compile = has_cc if options.compile is None else bool(options.compile)
+    if do_compile and not has_cc:
+        warnings.warn("no C compiler: the RTI functions run in CasADi's virtual machine (slower)", stacklevel=3)
+        do_compile = False
+    return solver, do_compile
+
+
+class OcpSolver:
+    """Receding-horizon solver of an ``OcpSpec`` with warm start, fallbacks and statistics.
+
+    Call ``solve(z0, p, P)`` once per control step (``P`` has shape ``(n_pk, N + 1)``); it returns the input
+    u(k|k) to apply (in U, finite) and fills ``last_stats``.
+    """
+
+    def __init__(self, spec: OcpSpec, options: SolverOptions | None = None):
+        self.spec = spec
+        self.options = options or SolverOptions()
+        self.solver, self.compiled = _resolve_solver(self.options)
+        self.formulation = "multiple_shooting"
+        self.N = spec.horizon
+        self.nu = INPUT_DIM
+        self.nU = self.N * self.nu
+        self.build_info: dict = {}
+        t0 = time.perf_counter()
+        if self.solver == "rti":
+            self._build_rti()
+        else:
+            self._build_ipopt()
+        self.build_info["total_build_time"] = time.perf_counter() - t0
+        self.counters = {"solves": 0, "fallbacks": 0, "hover_fallbacks": 0, "slow": 0}
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------------ build
+    def _build_rti(self):
+        if self.options.qp_solver == "hpipm":
+            self.formulation = "multiple_shooting"
+            self._build_ms()
+        else:
+            self.formulation = "condensed"
+            self._build_condensed()
+
+    def _build_condensed(self):
+        """Single-shooting (condensed) Gauss-Newton QP in the scaled input steps and speed slacks, for DAQP.
+
+        w = [dU / u_scale (N nu), s (N)]. The whole QP is assembled in generated C: forward sensitivities
+        through the stage Jacobians give the residual Jacobian J and the velocity Jacobians Jv_k; then
+        H = J^T J + sum_k 2 lam_k Jv_k^T Jv_k (Gauss-Newton plus the speed constraint's exact curvature),
+        g = J^T r, the linearised speed rows 2 v_k^T Jv_k dU - s_k <= v_max^2 - ||v_k||^2, and the box of eq. 4
+        with |tau_xy| <= T a_l / 4 taken at the iterate's thrust (the applied input is projected into U exactly).
+        Python only copies the inputs in and calls DAQP (no numpy BLAS on the hot path: its threads would
+        compete for the two cores).
+        """
+        spec, N, nu = self.spec, self.N, self.nu
+        nz = spec.nz
+        o = self.options
+        z = ca.SX.sym("z", nz)
+        u = ca.SX.sym("u", nu)
+        ps = ca.SX.sym("p", spec.n_p)
+        pk = ca.SX.sym("pk", spec.n_pk)
+        zn = spec.dynamics(z, u, ps, pk)
+        fj = ca.Function("fj", [z, u, ps, pk], [zn, ca.jacobian(zn, z), ca.jacobian(zn, u)])
+        r = spec.residual(z, u, ps, pk)
+        rj = ca.Function("rj", [z, u, ps, pk], [r, ca.jacobian(r, z), ca.jacobian(r, u)])
+        rN = spec.terminal(z, ps, pk)
+        tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, z)])
+        z0 = ca.MX.sym("z0", nz)
+        U = ca.MX.sym("U", nu * N)
+        p = ca.MX.sym("p", spec.n_p)
+        P = ca.MX.sym("P", spec.n_pk, N + 1)
+        lam = ca.MX.sym("lam", N)
+        scale = ca.DM(np.tile(spec.limits.u_scale, N))
+        res, jrows, crow, cval, curv = [], [], [], [], []
+        zk = z0
+        S = None
+        for k in range(N):
+            uk = U[k * nu:(k + 1) * nu]
+            rk, Rz, Ru = rj(zk, uk, p, P[:, k])
+            pad = ca.MX(rk.shape[0], nu * (N - k - 1))
+            block = ca.horzcat(ca.mtimes(Rz, S), Ru, pad) if S is not None else ca.horzcat(Ru, pad)
+            res.append(rk)
+            jrows.append(block)
+            zk, A, B = fj(zk, uk, p, P[:, k])
+            S = ca.horzcat(ca.mtimes(A, S), B) if S is not None else B
+            v = zk[3:6]
+            Jv = ca.horzcat(S[3:6, :], ca.MX(3, nu * (N - k - 1)))
+            cval.append(ca.dot(v, v))
+            crow.append(2 * ca.mtimes(v.T, Jv))
+            curv.append(ca.sqrt(2 * ca.fmax(lam[k], 0)) * Jv)
+        rN_, RzN = tj(zk, p, P[:, N])
+        res.append(rN_)
+        jrows.append(ca.mtimes(RzN, S))
+        r_all = ca.vertcat(*res)
+        Dsc = ca.diag(scale)
+        J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
+        Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
+        Hu = ca.mtimes(J.T, J) + ca.mtimes(Jc.T, Jc)
+        H = ca.diagcat(Hu, o.slack_l2 * ca.DM.eye(N))
+        g = ca.vertcat(ca.mtimes(J.T, r_all), ca.DM.ones(N) * o.slack_l1)
+        Arow = ca.horzcat(ca.mtimes(ca.vertcat(*crow), Dsc), -ca.DM.eye(N))
+        uba = spec.v_max ** 2 - ca.vertcat(*cval)
+        # box of eq. 4 in scaled step units, torque bound at the iterate's thrust
+        lbU = ca.DM(np.tile(spec.limits.lbu, N))
+        ubU = ca.DM(np.tile(spec.limits.ubu, N))
+        T = ca.fmax(U[0::nu], 0)
+        bnd = T * spec.limits.lever
+        lb, ub = [], []
+        for k in range(N):
+            lb += [lbU[4 * k], ca.fmax(lbU[4 * k + 1], -bnd[k]), ca.fmax(lbU[4 * k + 2], -bnd[k]), lbU[4 * k + 3]]
+            ub += [ubU[4 * k], ca.fmin(ubU[4 * k + 1], bnd[k]), ca.fmin(ubU[4 * k + 2], bnd[k]), ubU[4 * k + 3]]
+        lbx = ca.vertcat((ca.vertcat(*lb) - U) / scale, ca.DM.zeros(N))
+        ubx = ca.vertcat((ca.vertcat(*ub) - U) / scale, ca.DM.inf(N))
+        qp_data = ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
+                              [ca.densify(H), ca.densify(g), ca.densify(Arow), uba, lbx, ubx, ca.dot(r_all, r_all)],
+                              ["z0", "U", "p", "P", "lam"], ["h", "g", "a", "uba", "lbx", "ubx", "cost"])
+        if self.compiled:
+            try:
+                qp_data = compile_function(qp_data, self.build_info)
+            except RuntimeError as err:  # pragma: no cover - depends on the machine
+                warnings.warn(f"{err}; running the RTI in CasADi's virtual machine", stacklevel=3)
+                self.compiled = False
+        self._qp_data = qp_data
+        nU = nu * N
+        nw = nU + N
+        self._scale = np.tile(spec.limits.u_scale, N)
+        self._in = {"z0": np.zeros(nz), "U": np.zeros(nU), "p": np.zeros(spec.n_p),
+                    "P": np.zeros(spec.n_pk * (N + 1)), "lam": np.zeros(N)}
+        self._out = {name: np.zeros(qp_data.nnz_out(i)) for i, name in enumerate(qp_data.name_out())}
+        self._data_buf, _ = qp_data.buffer()
+        self._data_names = (qp_data.name_in(), qp_data.name_out())
+        opts = {"error_on_fail": False}
+        self._qp = ca.conic("qp", o.qp_solver, {"h": ca.Sparsity.dense(nw, nw), "a": ca.Sparsity.dense(N, nw)},
+                            opts)
+        self._qin = {name: self._out[name] for name in ("h", "g", "a", "uba", "lbx", "ubx")}
+        self._qin["lba"] = np.full(N, -np.inf)
+        self._qout = {}
+        for i, name in enumerate(self._qp.name_in()):
+            if name not in self._qin:
+                self._qin[name] = np.zeros(self._qp.nnz_in(i))
+        for i, name in enumerate(self._qp.name_out()):
+            self._qout[name] = np.zeros(self._qp.nnz_out(i))
+        self._qp_buf, _ = self._qp.buffer()
+        self._qp_names = (self._qp.name_in(), self._qp.name_out())
+
+    def _solve_condensed(self, z0, p, P, iterations):
+        cost = float("nan")
+        for _ in range(iterations):
+            U_new, cost = self._condensed_iteration(z0, p, P)
+            if U_new is None:
+                return None, {"status": "qp_failed", "iterations": 1, "cost": cost}
+            self.U = U_new
+        return self.U.copy(), {"status": "ok", "iterations": iterations, "cost": cost}
+
+    def _condensed_iteration(self, z0, p, P):
+        """One Gauss-Newton QP step of the condensed formulation; returns (U_new, cost) or (None, cost)."""
+        ins = self._in
+        ins["z0"][:] = z0
+        ins["U"][:] = self.U
+        ins["p"][:] = p
+        ins["P"][:] = P.ravel(order="F")
+        ins["lam"][:] = self.lam
+        # (re)bind the buffers each call: CasADi's FunctionBuffer does not always see in-place updates
+        buf = self._data_buf
+        for i, name in enumerate(self._data_names[0]):
+            buf.set_arg(i, memoryview(ins[name]))
+        for i, name in enumerate(self._data_names[1]):
+            buf.set_res(i, memoryview(self._out[name]))
+        buf._eval()
+        cost = float(self._out["cost"][0])
+        qb = self._qp_buf
+        for i, name in enumerate(self._qp_names[0]):
+            qb.set_arg(i, memoryview(self._qin[name]))
+        for i, name in enumerate(self._qp_names[1]):
+            qb.set_res(i, memoryview(self._qout[name]))
+        qb._eval()
+        dw = self._qout["x"]
+        if not np.all(np.isfinite(dw)) or not qb.stats().get("success", True):
+            return None, cost
+        self.lam = np.maximum(self._qout["lam_a"], 0.0)
+        return self.U + dw[: self.nU] * self._scale, cost
+
+    def _build_ms(self):
+        """Multiple-shooting Gauss-Newton QP of the OCP at the current iterate, in HPIPM's OCP layout.
+
+        Decision vector (deltas) w = [x_0, u_0, s_0, x_1, u_1, s_1, ..., x_N]; rows per stage k: the nz
+        dynamics gaps F(x_k, u_k) - x_{k+1}, then the 4 rows of eq. 4's polytope and the speed row
+        ||v(F(x_k, u_k))||^2 - s_k <= v_max^2 (eq. 3 at stage k+1, expressed through stage k's linearisation).
+        """
+        spec, N, nu = self.spec, self.N, self.nu
+        nz = spec.nz
+        nus = nu + 1  # inputs + speed slack
+        z = ca.SX.sym("z", nz)
+        u = ca.SX.sym("u", nus)
+        ps = ca.SX.sym("p", spec.n_p)
+        pk = ca.SX.sym("pk", spec.n_pk)
+        lk = ca.SX.sym("lam", 1)
+        zn = spec.dynamics(z, u[:nu], ps, pk)
+        xu = ca.vertcat(z, u)
+        r = spec.residual(z, u[:nu], ps, pk)
+        vn = zn[3:6]
+        c = ca.dot(vn, vn) - u[nu]
+        D = ca.DM(spec.limits.polytope())
+        g_lin = ca.mtimes(D, u[:nu])
+        # Gauss-Newton Hessian of the stage plus the speed constraint's curvature 2 lam Jv^T Jv
+        Jr = ca.jacobian(r, xu)
+        Jv = ca.jacobian(vn, xu)
+        Hk = ca.mtimes(Jr.T, Jr) + 2 * ca.fmax(lk, 0) * ca.mtimes(Jv.T, Jv)
+        Hk = Hk + ca.diag(ca.vertcat(ca.DM.zeros(nz + nu), self.options.slack_l2))
+        gk = ca.mtimes(Jr.T, r) + ca.vertcat(ca.DM.zeros(nz + nu), self.options.slack_l1)
+        Ak = ca.jacobian(zn, xu)
+        Ck = ca.vertcat(ca.jacobian(g_lin, xu), ca.jacobian(c, xu))
+        stage = ca.Function("stage", [z, u, ps, pk, lk],
+                            [Hk, gk, zn, Ak, ca.vertcat(g_lin, c), Ck, ca.dot(r, r)])
+        rN = spec.terminal(z, ps, pk)
+        JN = ca.jacobian(rN, z)
+        term = ca.Function("term", [z, ps, pk], [ca.mtimes(JN.T, JN), ca.mtimes(JN.T, rN), ca.dot(rN, rN)])
+        # assemble with MX calls (generated code keeps one copy of each stage function)
+        Z = ca.MX.sym("Z", nz, N + 1)
+        Us = ca.MX.sym("U", nus, N)
+        p = ca.MX.sym("p", spec.n_p)
+        P = ca.MX.sym("P", spec.n_pk, N + 1)
+        lam = ca.MX.sym("lam", N)
+        H_blocks, g_parts, A_rows, b_parts, cost = [], [], [], [], 0
+        ncol = (N + 1) * nz + N * nus
+        col = 0
+        for k in range(N):
+            Hk_, gk_, zn_, Ak_, gc_, Ck_, ck_ = stage(Z[:, k], Us[:, k], p, P[:, k], lam[k])
+            H_blocks.append(Hk_)
+            g_parts.append(gk_)
+            cost = cost + ck_
+            # dynamics rows: [A_k B_k -I] on columns (x_k, u_k, x_{k+1}); right-hand side -(gap)
+            dyn = ca.horzcat(ca.MX(nz, col), Ak_, -ca.MX.eye(nz), ca.MX(nz, ncol - col - nz - nus - nz))
+            con = ca.horzcat(ca.MX(5, col), Ck_, ca.MX(5, ncol - col - nz - nus))
+            A_rows += [dyn, con]
+            b_parts += [Z[:, k + 1] - zn_, gc_]
+            col += nz + nus
+        HN, gN, cN = term(Z[:, N], p, P[:, N])
+        H_blocks.append(HN)
+        g_parts.append(gN)
+        cost = cost + cN
+        H = ca.diagcat(*H_blocks)
+        A = ca.vertcat(*A_rows)
+        g = ca.vertcat(*g_parts)
+        b = ca.vertcat(*b_parts)  # dynamics rows: A dw = b (gap closing); constraint rows: current values
+        qp_data = ca.Function(f"{spec.name}_qp", [Z, Us, p, P, lam], [H, g, A, b, cost],
+                              ["Z", "U", "p", "P", "lam"], ["H", "g", "A", "b", "cost"])
+        if self.compiled:
+            try:
+                qp_data = compile_function(qp_data, self.build_info)
+            except RuntimeError as err:  # pragma: no cover - depends on the machine
+                warnings.warn(f"{err}; running the RTI in CasADi's virtual machine", stacklevel=3)
+                self.compiled = False
+        self._qp_data = qp_data
+        self._Hsp, self._Asp = H.sparsity(), A.sparsity()
+        opts = {"error_on_fail": False}
+        if self.options.qp_solver == "hpipm":
+            opts.update(N=N, nx=[nz] * (N + 1), nu=[nus] * N + [0], ng=[5] * N + [0],
+                        inf=1e3, hpipm={"mode": "balance", "iter_max": 50})
+        self._qp = ca.conic("qp", self.options.qp_solver, {"h": self._Hsp, "a": self._Asp}, opts)
+        # buffers: qp_data -> numpy (nonzeros) -> qp, no conversions on the hot path
+        self._nus, self._ncol = nus, ncol
+        self._nrow = A.shape[0]
+        self._in = {"Z": np.zeros(nz * (N + 1)), "U": np.zeros(nus * N), "p": np.zeros(spec.n_p),
+                    "P": np.zeros(spec.n_pk * (N + 1)), "lam": np.zeros(N)}
+        self._out = {"H": np.zeros(self._Hsp.nnz()), "g": np.zeros(ncol), "A": np.zeros(self._Asp.nnz()),
+                     "b": np.zeros(self._nrow), "cost": np.zeros(1)}
+        self._data_buf, _ = qp_data.buffer()
+        self._data_eval = self._data_buf._eval
+        for i, name in enumerate(qp_data.name_in()):
+            self._data_buf.set_arg(i, memoryview(self._in[name]))
+        for i, name in enumerate(qp_data.name_out()):
+            self._data_buf.set_res(i, memoryview(self._out[name]))
+        # bounds of the QP (deltas): rows and columns
+        lbu = np.append(spec.limits.lbu, 0.0)
+        ubu = np.append(spec.limits.ubu, np.inf)
+        self._lbw_abs = np.concatenate([np.concatenate([np.full(nz, -np.inf), lbu]) for _ in range(N)]
+                                       + [np.full(nz, -np.inf)])
+        self._ubw_abs = np.concatenate([np.concatenate([np.full(nz, np.inf), ubu]) for _ in range(N)]
+                                       + [np.full(nz, np.inf)])
+        dyn_mask = np.concatenate([np.concatenate([np.ones(nz, bool), np.zeros(5, bool)]) for _ in range(N)])
+        self._dyn_mask = dyn_mask
+        self._con_upper = np.tile(np.array([0.0, 0.0, 0.0, 0.0, spec.v_max ** 2]), N)
+        self._qin = {"h": self._out["H"], "g": self._out["g"], "a": self._out["A"],
+                     "lba": np.zeros(self._nrow), "uba": np.zeros(self._nrow),
+                     "lbx": np.zeros(ncol), "ubx": np.zeros(ncol)}
+        self._qout = {"x": np.zeros(ncol), "lam_a": np.zeros(self._nrow)}
+        self._qp_buf, _ = self._qp.buffer()
+        self._qp_eval = self._qp_buf._eval
+        for i, name in enumerate(self._qp.name_in()):
+            arr = self._qin.get(name)
+            if arr is None:
+                arr = np.zeros(self._qp.nnz_in(i))
+                self._qin[name] = arr
+            self._qp_buf.set_arg(i, memoryview(arr))
+        for i, name in enumerate(self._qp.name_out()):
+            arr = self._qout.get(name)
+            if arr is None:
+                arr = np.zeros(self._qp.nnz_out(i))
+                self._qout[name] = arr
+            self._qp_buf.set_res(i, memoryview(arr))
+        self._x_cols = np.concatenate([np.arange(k * (nz + nus), k * (nz + nus) + nz) for k in range(N + 1)])
+
+    def _build_ipopt(self):
+        spec, N, nu = self.spec, self.N, self.nu
+        Z = ca.SX.sym("Z", spec.nz, N)  # z_1..z_N
+        U = ca.SX.sym("U", nu, N)
+        S = ca.SX.sym("S", N)
+        z0 = ca.SX.sym("z0", spec.nz)
+        p = ca.SX.sym("p", spec.n_p)
+        P = ca.SX.sym("P", spec.n_pk, N + 1)
+        J = 0
+        g, lbg, ubg = [], [], []
+        zk = z0
+        D = spec.limits.polytope()
+        for k in range(N):
+            r = spec.residual(zk, U[:, k], p, P[:, k])
+            J += ca.dot(r, r)
+            g.append(spec.dynamics(zk, U[:, k], p, P[:, k]) - Z[:, k])
+            lbg += [0.0] * spec.nz
+            ubg += [0.0] * spec.nz
+            g.append(ca.mtimes(ca.DM(D), U[:, k]))
+            lbg += [-np.inf] * 4
+            ubg += [0.0] * 4
+            v = Z[3:6, k]
+            g.append(ca.dot(v, v) - S[k])
+            lbg.append(-np.inf)
+            ubg.append(spec.v_max ** 2)
+            zk = Z[:, k]
+        rN = spec.terminal(zk, p, P[:, N])
+        J += ca.dot(rN, rN)
+        # the same soft-constraint penalty as the RTI QP (whose objective is half the cost)
+        J += 2 * (self.options.slack_l1 * ca.sum1(S) + 0.5 * self.options.slack_l2 * ca.dot(S, S))
+        x = ca.vertcat(ca.vec(Z), ca.vec(U), S)
+        self._nZ = spec.nz * N
+        nlp = {"x": x, "p": ca.vertcat(z0, p, ca.vec(P)), "f": J, "g": ca.vertcat(*g)}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "error_on_fail": False,
+                "ipopt.max_iter": 200}
+        opts.update({k if k.startswith("ipopt.") or k in ("jit",) else f"ipopt.{k}": v
+                     for k, v in self.options.ipopt_options.items()})
+        self._nlp = ca.nlpsol(f"{spec.name}_ipopt", "ipopt", nlp, opts)
+        self._lbg = np.array(lbg)
+        self._ubg = np.array(ubg)
+        lbx = np.concatenate([np.full(self._nZ, -np.inf), np.tile(spec.limits.lbu, N), np.zeros(N)])
+        ubx = np.concatenate([np.full(self._nZ, np.inf), np.tile(spec.limits.ubu, N), np.full(N, np.inf)])
+        self._lbx, self._ubx = lbx, ubx
+        self._rollout_fn = None
+
+    # ------------------------------------------------------------------------------------------------ runtime
+    def reset(self) -> None:
+        """Forget the warm start (the next call runs the start-up iterations again)."""
+        self.U = np.tile(self.spec.limits.u_hover, self.N)
+        self.lam = np.zeros(self.N)
+        self._plan_valid = 0  # how many stages of self.U are a real (shifted) plan
+        self._x_ipopt = None
+        self._lam_g = None
+        self._w = None
+        self._first = True
+        self.last_stats: dict = {}
+
+    def solve(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """One control step: returns u(k|k) in U (always finite) and updates ``last_stats``."""
+        z0 = np.asarray(z0, dtype=np.float64).reshape(self.spec.nz)
+        p = np.asarray(p, dtype=np.float64).reshape(self.spec.n_p)
+        P = np.asarray(P, dtype=np.float64).reshape(self.spec.n_pk, self.N + 1)
+        self.counters["solves"] += 1
+        stats: dict = {"solver": self.solver, "fallback": False}
+        elapsed = 0.0
+        U_new = None
+        if not (np.all(np.isfinite(z0)) and np.all(np.isfinite(p)) and np.all(np.isfinite(P))):
+            info = {"status": "non_finite_input", "iterations": 0, "cost": float("nan")}
+        else:
+            try:
+                condensed = self.solver == "rti" and self.formulation == "condensed"
+                if self._first and self.solver == "rti":
+                    if condensed:
+                        self.lam = np.zeros(self.N)
+                        U_keep = self.U.copy()
+                        for _ in range(self.options.startup_iterations):  # untimed (zero gradient at v = 0)
+                            if self._solve_condensed(z0, p, P, 1)[0] is None:
+                                self.U = U_keep
+                                break
+                    else:
+                        self._init_rti(z0, p, P)
+                t0 = time.perf_counter()
+                if condensed:
+                    U_new, info = self._solve_condensed(z0, p, P, self.options.rti_iterations)
+                elif self.solver == "rti":
+                    U_new, info = self._solve_rti(z0, p, P, self.options.rti_iterations)
+                else:
+                    U_new, info = self._solve_ipopt(z0, p, P)
+                elapsed = time.perf_counter() - t0
+            except RuntimeError as err:  # casadi raises RuntimeError on evaluation errors
+                U_new, info = None, {"status": f"error: {err}"[:200], "iterations": 0, "cost": float("nan")}
+        ok = U_new is not None and bool(np.all(np.isfinite(U_new)))
+        if ok and self.options.time_limit is not None and elapsed > self.options.time_limit:
+            ok = False
+            self.counters["slow"] += 1
+            info["status"] = f"slow ({elapsed * 1e3:.1f} ms)"
+        self._first = False
+        if ok:
+            self.U = U_new
+            self._plan_valid = self.N
+            u = self.spec.limits.project(self.U[: self.nu])
+            stats["status"] = info["status"]
+        else:
+            self.counters["fallbacks"] += 1
+            stats["fallback"] = True
+            self._w = None  # restart the RTI from the (shifted) plan next time
+            self._x_ipopt = None
+            self._lam_g = None
+            self._first = True
+            if self._plan_valid > 1:
+                # self.U was shifted at the end of the previous call: it is the shifted previous plan
+                self._plan_valid -= 1
+                u = self.spec.limits.project(self.U[: self.nu])
+                stats["status"] = f"fallback_shift ({info['status']})"
+            else:
+                self.counters["hover_fallbacks"] += 1
+                self.U = np.tile(self.spec.limits.u_hover, self.N)
+                self._plan_valid = 0
+                u = self.spec.limits.u_hover.copy()
+                stats["status"] = f"fallback_hover ({info['status']})"
+        stats.update(solve_time=elapsed, iterations=info.get("iterations", 0), cost=info.get("cost", float("nan")),
+                     fallbacks=self.counters["fallbacks"], hover_fallbacks=self.counters["hover_fallbacks"],
+                     slow=self.counters["slow"])
+        self.last_stats = stats
+        self._advance()
+        return u
+
+    def _advance(self) -> None:
+        """Warm start for the next step: shift plan, multipliers and iterate by one stage."""
+        nu = self.nu
+        self.U = np.concatenate([self.U[nu:], self.U[-nu:]])
+        self.lam = np.concatenate([self.lam[1:], self.lam[-1:]])
+        if self._w is not None:
+            blk = self.spec.nz + self._nus
+            w = self._w
+            self._w = np.concatenate([w[blk:], w[-(self._nus + self.spec.nz):]])
+        if self._x_ipopt is not None:
+            nz, N = self.spec.nz, self.N
+            Z = self._x_ipopt[: nz * N].reshape(N, nz)
+            S = self._x_ipopt[self._nZ + self.nU:]
+            Z = np.vstack([Z[1:], Z[-1:]])
+            S = np.concatenate([S[1:], S[-1:]])
+            self._x_ipopt = np.concatenate([Z.ravel(), self.U, S])
+
+    def _plan_to_w(self, z0: np.ndarray) -> np.ndarray:
+        """Initial iterate from the current input plan: states by simulating the model from z0."""
+        N, nz, nu = self.N, self.spec.nz, self.nu
+        w = np.zeros(self._ncol)
+        blk = nz + self._nus
+        w[:nz] = z0
+        return w, blk, N, nu
+
+    def _init_rti(self, z0, p, P) -> None:
+        w, blk, N, nu = self._plan_to_w(z0)
+        for k in range(N):
+            w[k * blk: k * blk + self.spec.nz] = z0
+            w[k * blk + self.spec.nz: k * blk + self.spec.nz + nu] = self.U[k * nu:(k + 1) * nu]
+        w[N * blk:] = z0
+        self._w = w
+        self.lam = np.zeros(self.N)
+        for _ in range(self.options.startup_iterations):  # untimed: zero speed-limit gradient at v = 0
+            self._solve_rti(z0, p, P, 1)
+
+    def _solve_rti(self, z0, p, P, iterations):
+        nz, N = self.spec.nz, self.N
+        blk = nz + self._nus
+        ins = self._in
+        cost = float("nan")
+        for _ in range(iterations):
+            w = self._w
+            ins["Z"][:] = w[self._x_cols]
+            ins["U"][:] = np.delete(w, self._x_cols)
+            ins["p"][:] = p
+            ins["P"][:] = P.ravel(order="F")
+            ins["lam"][:] = self.lam
+            self._data_eval()
+            cost = float(self._out["cost"][0])
+            b = self._out["b"]
+            q = self._qin
+            dm = self._dyn_mask
+            q["lba"][dm] = b[dm]
+            q["uba"][dm] = b[dm]
+            q["lba"][~dm] = -np.inf
+            q["uba"][~dm] = self._con_upper - b[~dm]
+            q["lbx"][:] = self._lbw_abs - w
+            q["ubx"][:] = self._ubw_abs - w
+            q["lbx"][:nz] = z0 - w[:nz]
+            q["ubx"][:nz] = z0 - w[:nz]
+            self._qp_eval()
+            dw = self._qout["x"]
+            qst = self._qp_buf.stats()
+            if not np.all(np.isfinite(dw)) or not qst.get("success", True):
+                return None, {"status": f"qp_failed ({qst.get('return_status', '?')})",
+                              "iterations": 1, "cost": cost}
+            self._w = w + dw
+            self.lam = np.maximum(self._qout["lam_a"][~dm][4::5], 0.0)
+        w = self._w
+        U = np.concatenate([w[k * blk + nz: k * blk + nz + self.nu] for k in range(N)])
+        return U, {"status": "ok", "iterations": iterations, "cost": cost}
+
+    def _solve_ipopt(self, z0, p, P):
+        N, nz = self.N, self.spec.nz
+        if self._x_ipopt is None:
+            Z = np.tile(z0, N)
+            self._x_ipopt = np.concatenate([Z, self.U, np.zeros(N)])
+        args = dict(x0=self._x_ipopt, p=np.concatenate([z0, p, P.ravel(order="F")]), lbx=self._lbx,
+                    ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+        if self._lam_g is not None:
+            args["lam_g0"] = self._lam_g
+        sol = self._nlp(**args)
+        st = self._nlp.stats()
+        x = np.asarray(sol["x"]).ravel()
+        info = {"status": st.get("return_status", "?"), "iterations": st.get("iter_count", 0),
+                "cost": float(sol["f"])}
+        if not st.get("success", False):
+            return None, info
+        self._x_ipopt = x
+        self._lam_g = np.asarray(sol["lam_g"]).ravel()
+        return x[nz * N: nz * N + self.nU].copy(), info

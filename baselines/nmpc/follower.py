@@ -1,0 +1,117 @@
+"""Follower NMPC, eqs. 16-18 of the paper.
+
+Follower F_i minimises (eq. 16), over u_{F_i}(k..k+N-1)::
+
+    sum_{n=0}^{N-1} [ ||e_vF(k+n)||_{Q_V} + ||e_u(k+n)||_{Q_R}        (17a, J_P)
+                    + ||e_FL(k+n)||_{Q_F}                             (17b, J_Q)
+                    + Q_A e_R(k+n)^2 ]                                 (17c, J_A)
+    + ||e_vF(k+N)||_{Q_N}                                              (17d, J_V, terminal)
+
+subject to the dynamics (eq. 2), u in U (eq. 4) and ||v|| <= v_max (eq. 3, softened), where
+
+* e_FL = chi_hat_FL - chi_FL (eq. 9b), follower body frame, propagated by eq. 18 in error form (g_eL)::
+
+      e_FL(k+n+1) = e_FL(k+n) - delta * R_F^T(k+n) [v_L(k) - v_F(k+n)]
+
+  starting from the measured chi_FL(k) = d_FL beta_FL (eq. 6), with the leader's velocity v_L(k) from the
+  broadcast w_L (eq. 8) held constant over the horizon. **Eq. 18 as printed adds a velocity to a position: the
+  sampling time delta is missing in front of R^T [v_L - v_F]; we include it.** All vectors of eqs. 9b and 18 are in
+  the follower's body frame: v_L and v_F are inertial and are rotated by R_F^T(k+n) at each predicted stage.
+* e_vF = v_hat_F - v_F in the body frame: R_F^T (v_hat_L - v_F), v_hat_L the broadcast reference (eq. 9b), held
+  constant over the horizon (section 5: v_hat_F(k|k+n) = v_hat_F(k)).
+* e_R = 1/2 tr(I - R_hat^T R) with R_hat = I (eq. 9b, Lee et al. 2010); e_u = (u - u_hover) / u_scale
+  (dimensionless, the env's ``rewards.input_error``).
+
+Old messages: with message age a > 0 the follower uses the last w_L it received; its leader velocity v_L(k - a)
+and reference v_hat_L(k - a) are then held constant from that message over the horizon (the paper's
+assumption extended backwards by a steps); chi_FL is always the fresh local measurement.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from baselines.nmpc.core import OcpSolver, OcpSpec, SolverOptions
+from baselines.nmpc.model import (
+    INPUT_DIM,
+    RK4_SUBSTEPS,
+    STATE_DIM,
+    InputLimits,
+    attitude_error,
+    discrete_step,
+    rotation_matrix,
+)
+from baselines.nmpc.weights import NmpcWeights
+
+
+def follower_spec(params, weights: NmpcWeights, delta: float = 0.05, horizon: int = 20,
+                  substeps: int = RK4_SUBSTEPS) -> OcpSpec:
+    """The follower OCP (eqs. 16-18). z = [xi (13), e_FL (3)], p = [v_L (3), v_hat_L (3)] inertial."""
+    limits = InputLimits.from_params(params)
+    z = ca.SX.sym("z", STATE_DIM + 3)
+    u = ca.SX.sym("u", INPUT_DIM)
+    p = ca.SX.sym("p", 6)
+    pk = ca.SX.sym("pk", 0)
+    xi, e = z[:STATE_DIM], z[STATE_DIM:]
+    v, q = xi[3:6], xi[6:10]
+    v_l, v_hat = p[0:3], p[3:6]
+    rt = rotation_matrix(q).T
+    # eq. 18 in error form (g_eL), with the sampling time delta the printed equation omits
+    e_next = e - delta * ca.mtimes(rt, v_l - v)
+    z_next = ca.vertcat(discrete_step(xi, u, params, delta, substeps), e_next)
+    dynamics = ca.Function("follower_f", [z, u, p, pk], [z_next])
+    e_v = ca.mtimes(rt, v_hat - v)  # eq. 9b: v_hat_F - v_F in the follower body frame
+    e_u = (u - limits.u_hover) / limits.u_scale
+    r = ca.vertcat(
+        weights.sqrt("q_F") * e,  # 17b
+        weights.sqrt("q_V") * e_v,  # 17a, velocity part
+        weights.sqrt("q_R") * e_u,  # 17a, input part
+        np.sqrt(weights.q_A) * attitude_error(q),  # 17c
+    )
+    residual = ca.Function("follower_r", [z, u, p, pk], [r])
+    terminal = ca.Function("follower_rN", [z, p, pk], [weights.sqrt("q_N") * e_v])  # 17d
+    key = f"follower_N{horizon}"
+    return OcpSpec(key, STATE_DIM + 3, 6, 0, horizon, dynamics, residual, terminal, limits, float(params.v_max))
+
+
+class FollowerNmpc:
+    """Follower NMPC (eqs. 16-18) on plain arrays.
+
+    Args:
+        params: the follower's ``QuadrotorParams``.
+        chi_hat_FL: desired relative position of the leader in the follower's body frame (eq. 7) [m].
+        weights: ``NmpcWeights`` / env ``CostWeights`` / None (the env's defaults).
+        delta, horizon: sampling time [s] and N (section 5: 0.05 s, 20).
+        options: ``SolverOptions`` (solver="rti" | "ipopt" | "auto", ...).
+    """
+
+    def __init__(self, params, chi_hat_FL, weights=None, delta: float = 0.05, horizon: int = 20,
+                 options: SolverOptions | None = None, substeps: int = RK4_SUBSTEPS):
+        self.params = params
+        self.chi_hat = np.asarray(chi_hat_FL, dtype=float).reshape(3)
+        self.weights = NmpcWeights.resolve(weights)
+        self.delta = float(delta)
+        self.horizon = int(horizon)
+        self.spec = follower_spec(params, self.weights, delta, horizon, substeps)
+        self.solver = OcpSolver(self.spec, options)
+
+    def reset(self) -> None:
+        self.solver.reset()
+
+    @property
+    def last_stats(self) -> dict:
+        return self.solver.last_stats
+
+    def solve(self, xi: np.ndarray, chi_FL: np.ndarray, v_L: np.ndarray, v_hat_L: np.ndarray) -> np.ndarray:
+        """Physical input u(k|k) for own state ``xi`` (13), measured chi_FL(k) (3, body frame, eq. 6), and the
+        leader's velocity v_L and reference v_hat_L (inertial) from the last broadcast w_L (eq. 8)."""
+        e0 = self.chi_hat - np.asarray(chi_FL, dtype=float).reshape(3)  # eq. 9b
+        z0 = np.concatenate([np.asarray(xi, dtype=float).reshape(STATE_DIM), e0])
+        p = np.concatenate([np.asarray(v_L, dtype=float).reshape(3), np.asarray(v_hat_L, dtype=float).reshape(3)])
+        return self.solver.solve(z0, p, np.zeros((0, self.horizon + 1)))
+
+    @property
+    def plan(self) -> np.ndarray:
+        """The current (already shifted) input plan, shape (N, 4)."""
+        return self.solver.U.reshape(self.horizon, INPUT_DIM)

@@ -1,0 +1,164 @@
+"""One model, two views: the CasADi view of the simulator's quadrotor (eqs. 1-2) and the NMPC error terms.
+
+The simulator (``formation_env.dynamics``) integrates eq. 1 with ``RK4_SUBSTEPS`` classical RK4 substeps of a
+zero-order-hold input over delta (eq. 2) and renormalises the quaternion after the step. ``discrete_step``
+builds exactly the same arithmetic as a CasADi expression, so the NMPC predicts what the simulator will do
+(``tests/test_nmpc_model.py`` pins the two views to ~1e-10).
+
+Layout (as in ``formation_env.dynamics``): ``xi = [x (3), v (3), q = (qx, qy, qz, qw) scalar last, omega (3)]``,
+``u = [T, tau_x, tau_y, tau_z]`` (physical: N, N m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+try:  # the simulator's constants; fall back to the documented values when formation_env is absent
+    from formation_env.dynamics import RK4_SUBSTEPS, QuadrotorParams
+except ImportError:  # pragma: no cover - formation_env is part of this repository
+    RK4_SUBSTEPS = 2
+    QuadrotorParams = None  # type: ignore[assignment,misc]
+
+STATE_DIM = 13
+INPUT_DIM = 4
+POS = slice(0, 3)
+VEL = slice(3, 6)
+QUAT = slice(6, 10)
+OMEGA = slice(10, 13)
+
+
+def rotation_matrix(q):
+    """R(q) (body -> inertial) of a unit quaternion q = (qx, qy, qz, qw) as a 3x3 CasADi expression."""
+    qx, qy, qz, qw = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)),
+        ca.horzcat(2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)),
+        ca.horzcat(2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)),
+    )
+
+
+def state_derivative(xi, u, params):
+    """Eq. 1a-1b: xi_dot = F(xi, u) for one agent, ``params`` a ``QuadrotorParams``.
+
+    Written term by term like ``formation_env.dynamics._derivative_row`` so both views round alike.
+    """
+    qx, qy, qz, qw = xi[6], xi[7], xi[8], xi[9]
+    wx, wy, wz = xi[10], xi[11], xi[12]
+    jxx, jyy, jzz = params.inertia
+    tpm = u[0] / params.mass
+    # (1a) x' = v ; v' = R(q) [0, 0, T]^T / m + g, g = (0, 0, -gravity)
+    dv = ca.vertcat(
+        2.0 * (qx * qz + qy * qw) * tpm,
+        2.0 * (qy * qz - qx * qw) * tpm,
+        (1.0 - 2.0 * (qx * qx + qy * qy)) * tpm - params.gravity,
+    )
+    # (1b) q' = 1/2 Omega(q) omega, rows = d/dt of (qx, qy, qz, qw) as printed in eq. 1
+    dq = ca.vertcat(
+        0.5 * (qw * wx - qz * wy + qy * wz),
+        0.5 * (qz * wx + qw * wy - qx * wz),
+        0.5 * (-qy * wx + qx * wy + qw * wz),
+        0.5 * (-qx * wx - qy * wy - qz * wz),
+    )
+    # (1b) omega' = J^-1 (tau - omega x J omega), J diagonal
+    jwx, jwy, jwz = jxx * wx, jyy * wy, jzz * wz
+    dw = ca.vertcat(
+        (u[1] - (wy * jwz - wz * jwy)) / jxx,
+        (u[2] - (wz * jwx - wx * jwz)) / jyy,
+        (u[3] - (wx * jwy - wy * jwx)) / jzz,
+    )
+    return ca.vertcat(xi[3], xi[4], xi[5], dv, dq, dw)
+
+
+def discrete_step(xi, u, params, dt: float, substeps: int = RK4_SUBSTEPS):
+    """Eq. 2: f(xi, u), ZOH of ``u`` over ``dt`` with ``substeps`` RK4 substeps, then quaternion renormalised."""
+    h = dt / substeps
+    y = xi
+    for _ in range(substeps):
+        k1 = state_derivative(y, u, params)
+        k2 = state_derivative(y + 0.5 * h * k1, u, params)
+        k3 = state_derivative(y + 0.5 * h * k2, u, params)
+        k4 = state_derivative(y + h * k3, u, params)
+        y = y + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    q = y[6:10]
+    q = q / ca.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return ca.vertcat(y[0:6], q, y[10:13])
+
+
+def attitude_error(q, r_hat=None):
+    """Attitude error e_R(R, R_hat) = 1/2 tr(I - R_hat^T R) (Lee et al. 2010, eq. 8; paper eq. 9).
+
+    With the desired attitude R_hat = I of section 5 (default) this is 2 (qx^2 + qy^2 + qz^2) for a unit q.
+    """
+    if r_hat is None:
+        return 2.0 * (q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    r = rotation_matrix(q)
+    return 0.5 * (3.0 - ca.trace(ca.mtimes(ca.DM(r_hat).T, r)))
+
+
+@dataclass(frozen=True)
+class InputLimits:
+    """The input set U of eq. 4 for one agent, plus the hover input and the cost's input scaling.
+
+    ``0 <= T <= 4 * 9.81 * m``, ``|tau_x|, |tau_y| <= T a_l / 4`` and ``|tau_z| <= tau_z_max``.
+    """
+
+    thrust_max: float
+    lever: float  # a_l / 4 [m]
+    tau_z_max: float
+    hover_thrust: float
+
+    @classmethod
+    def from_params(cls, params) -> "InputLimits":
+        return cls(float(params.thrust_max), float(params.arm_length) / 4.0, float(params.tau_z_max),
+                   float(params.hover_thrust))
+
+    @property
+    def u_hover(self) -> np.ndarray:
+        return np.array([self.hover_thrust, 0.0, 0.0, 0.0])
+
+    @property
+    def u_scale(self) -> np.ndarray:
+        """Scale of the input cost: ``[m g, a_l m g / 4, a_l m g / 4, tau_z_max]`` (as ``rewards.input_error``)."""
+        return np.array([self.hover_thrust, self.lever * self.hover_thrust, self.lever * self.hover_thrust,
+                         self.tau_z_max])
+
+    @property
+    def lbu(self) -> np.ndarray:
+        return np.array([0.0, -self.lever * self.thrust_max, -self.lever * self.thrust_max, -self.tau_z_max])
+
+    @property
+    def ubu(self) -> np.ndarray:
+        return np.array([self.thrust_max, self.lever * self.thrust_max, self.lever * self.thrust_max,
+                         self.tau_z_max])
+
+    def polytope(self) -> np.ndarray:
+        """Rows D with ``D u <= 0`` encoding |tau_x|, |tau_y| <= T a_l / 4 (eq. 4), shape (4, 4)."""
+        lv = self.lever
+        return np.array([[-lv, 1.0, 0.0, 0.0], [-lv, -1.0, 0.0, 0.0], [-lv, 0.0, 1.0, 0.0], [-lv, 0.0, -1.0, 0.0]])
+
+    def project(self, u: np.ndarray) -> np.ndarray:
+        """Nearest-ish point of U (clip T, then the torques to the thrust-dependent bound); NaN -> hover."""
+        u = np.array(u, dtype=np.float64).reshape(INPUT_DIM)
+        if not np.all(np.isfinite(u)):
+            return self.u_hover
+        t = min(max(u[0], 0.0), self.thrust_max)
+        b = t * self.lever
+        return np.array([t, min(max(u[1], -b), b), min(max(u[2], -b), b),
+                         min(max(u[3], -self.tau_z_max), self.tau_z_max)])
+
+
+def step_function(params, dt: float, substeps: int = RK4_SUBSTEPS) -> ca.Function:
+    """CasADi Function ``f(xi, u) -> xi_next`` of eq. 2 for ``params`` (the pin test compares it to the env)."""
+    xi = ca.SX.sym("xi", STATE_DIM)
+    u = ca.SX.sym("u", INPUT_DIM)
+    return ca.Function("f", [xi, u], [discrete_step(xi, u, params, dt, substeps)], ["xi", "u"], ["xi_next"])
+
+
+def derivative_function(params) -> ca.Function:
+    """CasADi Function ``F(xi, u) -> xi_dot`` of eq. 1."""
+    xi = ca.SX.sym("xi", STATE_DIM)
+    u = ca.SX.sym("u", INPUT_DIM)
+    return ca.Function("F", [xi, u], [state_derivative(xi, u, params)], ["xi", "u"], ["xi_dot"])
