@@ -121,6 +121,11 @@ class OcpSpec:
         terminal: ``r_N(z, p, p_N) -> r`` (SX Function), terminal cost ||r_N||^2.
         limits: the input set U (eq. 4).
         v_max: speed limit of eq. 3 on v = z[3:6].
+        dynamics_s, speed_smoothing: optional ``F(z, u, p, p_k, s)`` whose only dependence on the speed is
+            through ``s = sqrt(||v||^2 + eps^2)`` (eps = speed_smoothing); ``dynamics`` must equal it with that
+            s. The condensed RTI then adds the exact curvature of s (weighted by d cost / d s >= 0) to the
+            Gauss-Newton Hessian: the leader's eq. 13 has a large residual whose dependence on ||v_L|| plain
+            Gauss-Newton misses, and its closed loop diverges without it.
     """
 
     name: str
@@ -133,6 +138,8 @@ class OcpSpec:
     terminal: ca.Function
     limits: InputLimits
     v_max: float
+    dynamics_s: ca.Function | None = None
+    speed_smoothing: float | None = None
 
 
 @dataclass
@@ -229,8 +236,13 @@ class OcpSolver:
         u = ca.SX.sym("u", nu)
         ps = ca.SX.sym("p", spec.n_p)
         pk = ca.SX.sym("pk", spec.n_pk)
-        zn = spec.dynamics(z, u, ps, pk)
-        fj = ca.Function("fj", [z, u, ps, pk], [zn, ca.jacobian(zn, z), ca.jacobian(zn, u)])
+        eps = spec.speed_smoothing
+        ds = ca.SX.sym("ds", 1)
+        if eps is not None:  # speed enters only through s = ||v||_eps (+ ds, to differentiate the cost by s)
+            zn = spec.dynamics_s(z, u, ps, pk, ca.sqrt(ca.dot(z[3:6], z[3:6]) + eps ** 2) + ds)
+        else:
+            zn = spec.dynamics(z, u, ps, pk)
+        fj = ca.Function("fj", [z, u, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.jacobian(zn, u)])
         r = spec.residual(z, u, ps, pk)
         rj = ca.Function("rj", [z, u, ps, pk], [r, ca.jacobian(r, z), ca.jacobian(r, u)])
         rN = spec.terminal(z, ps, pk)
@@ -240,8 +252,9 @@ class OcpSolver:
         p = ca.MX.sym("p", spec.n_p)
         P = ca.MX.sym("P", spec.n_pk, N + 1)
         lam = ca.MX.sym("lam", N)
+        dS = ca.MX.sym("dS", N)
         scale = ca.DM(np.tile(spec.limits.u_scale, N))
-        res, jrows, crow, cval, curv = [], [], [], [], []
+        res, jrows, crow, cval, curv, jvs, vs = [], [], [], [], [], [], []
         zk = z0
         S = None
         for k in range(N):
@@ -251,17 +264,29 @@ class OcpSolver:
             block = ca.horzcat(ca.mtimes(Rz, S), Ru, pad) if S is not None else ca.horzcat(Ru, pad)
             res.append(rk)
             jrows.append(block)
-            zk, A, B = fj(zk, uk, p, P[:, k])
+            zk, A, B = fj(zk, uk, p, P[:, k], dS[k])
             S = ca.horzcat(ca.mtimes(A, S), B) if S is not None else B
             v = zk[3:6]
             Jv = ca.horzcat(S[3:6, :], ca.MX(3, nu * (N - k - 1)))
             cval.append(ca.dot(v, v))
             crow.append(2 * ca.mtimes(v.T, Jv))
             curv.append(ca.sqrt(2 * ca.fmax(lam[k], 0)) * Jv)
+            vs.append(v)
+            jvs.append(Jv)
         rN_, RzN = tj(zk, p, P[:, N])
         res.append(rN_)
         jrows.append(ca.mtimes(RzN, S))
         r_all = ca.vertcat(*res)
+        if eps is not None:
+            # mu_j = d cost / d s_j (s_j the smoothed speed used by stage j's dynamics, j >= 1), by reverse AD;
+            # curvature mu_j Jv^T Hs Jv, Hs = (I - v v^T / rho^2) / rho = L L^T, L = (I - v v^T / (rho (rho +
+            # eps))) / sqrt(rho), rho = sqrt(||v||^2 + eps^2).
+            mu = ca.gradient(ca.dot(r_all, r_all), dS)
+            for j in range(1, N):
+                v = vs[j - 1]
+                rho = ca.sqrt(ca.dot(v, v) + eps ** 2)
+                Lt = (ca.MX.eye(3) - ca.mtimes(v, v.T) / (rho * (rho + eps))) / ca.sqrt(rho)
+                curv.append(ca.sqrt(0.5 * ca.fmax(mu[j], 0)) * ca.mtimes(Lt, jvs[j - 1]))
         Dsc = ca.diag(scale)
         J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
         Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
@@ -281,6 +306,9 @@ class OcpSolver:
             ub += [ubU[4 * k], ca.fmin(ubU[4 * k + 1], bnd[k]), ca.fmin(ubU[4 * k + 2], bnd[k]), ubU[4 * k + 3]]
         lbx = ca.vertcat((ca.vertcat(*lb) - U) / scale, ca.DM.zeros(N))
         ubx = ca.vertcat((ca.vertcat(*ub) - U) / scale, ca.DM.inf(N))
+        if eps is not None:  # evaluate at dS = 0
+            subs = [ca.MX(N, 1)]
+            H, g, Arow, uba, lbx, ubx, r_all = ca.substitute([H, g, Arow, uba, lbx, ubx, r_all], [dS], subs)
         qp_data = ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
                               [ca.densify(H), ca.densify(g), ca.densify(Arow), uba, lbx, ubx, ca.dot(r_all, r_all)],
                               ["z0", "U", "p", "P", "lam"], ["h", "g", "a", "uba", "lbx", "ubx", "cost"])
