@@ -306,7 +306,7 @@ class OcpSolver:
             ub += [ubU[4 * k], ca.fmin(ubU[4 * k + 1], bnd[k]), ca.fmin(ubU[4 * k + 2], bnd[k]), ubU[4 * k + 3]]
         lbx = ca.vertcat((ca.vertcat(*lb) - U) / scale, ca.DM.zeros(N))
         ubx = ca.vertcat((ca.vertcat(*ub) - U) / scale, ca.DM.inf(N))
-        if eps is not None:  # evaluate at dS = 0
+        if True:  # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
             subs = [ca.MX(N, 1)]
             H, g, Arow, uba, lbx, ubx, r_all = ca.substitute([H, g, Arow, uba, lbx, ubx, r_all], [dS], subs)
         qp_data = ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],

@@ -30,6 +30,12 @@ subject to the dynamics (eq. 2), u in U (eq. 4) and ||v|| <= v_max (eq. 3, softe
 * a follower outside the sensing radius drops out of N_L for that solve through a 0/1 mask parameter (no rebuild).
 
 The desired attitude is R_hat = I (section 5).
+
+Choice of alpha (closed loop, paper-5, seed 0, Q_A = 1000): eq. 13 makes slowing down pay for the leader (the
+predicted closing speed is v_max - ||v_L||), and in "sum" mode the five followers' errors do not cancel. With
+alpha >= 2 1/m the leader settles below v_hat, the followers (which track the broadcast v_hat, eq. 9b) drift
+ahead of their slots, and the team deadlocks about 7 cm off formation; alpha = 1 reaches formation in 3.4 s and
+alpha = 0.5 (default) in 2.9 s with the lowest closed-loop cost (paper-2: 2.7 s).
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from baselines.nmpc.core import OcpSolver, OcpSpec, SolverOptions
 from baselines.nmpc.model import INPUT_DIM, RK4_SUBSTEPS, STATE_DIM, InputLimits, attitude_error, discrete_step
 from baselines.nmpc.weights import NmpcWeights
 
-DEFAULT_ALPHA = 5.0  # [1/m], eq. 13: the predicted closing speed reaches 63 % of its maximum at 0.2 m of error
+DEFAULT_ALPHA = 0.5  # [1/m], eq. 13; see the module docstring for the choice
 _EPS = 1e-9
 SPEED_SMOOTHING = 0.01  # [m/s] ||v_L|| ~ sqrt(||v_L||^2 + eps^2) in eq. 13 (smooth at v_L = 0, see docstring)
 

@@ -1,0 +1,107 @@
+"""``formation-env bench nmpc``: closed-loop solve times of the fast NMPC against plain CasADi + IPOPT.
+
+Everything runs in one process, in closed loop on the env (warm-started, as in use), so the ratios are
+comparable even on a noisy machine:
+
+1. paper-2 for ``steps`` control steps with ``solver="fast"`` (SQP-RTI on generated C + DAQP) and with
+   ``solver="ipopt"`` (the same OCP, CasADi + IPOPT, default tolerances, warm start from the shifted solution):
+   per-solve wall time of the whole policy call's solver part (median, p90, max) for the leader and the pooled
+   followers, their ratio, and the closed-loop cost (sum over the episode and agents of the env's stage costs);
+2. the leader's scaling with the number of followers M = 1, 2, 5, 10 (followers on a 1 m ring), fast solver.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+import formation_env
+from baselines.nmpc.policies import make_policies
+from baselines.rollout import run_episode
+
+TARGETS_MS = {"follower": 1.5, "leader-2": 2.0, "leader-5": 3.0}
+
+
+def _times(traj, agents) -> np.ndarray:
+    return 1e3 * np.array([s["solve_time"] for a in agents for s in traj.stats.get(a, []) if "solve_time" in s])
+
+
+def _fallbacks(traj, agents) -> int:
+    return sum(bool(s.get("fallback")) for a in agents for s in traj.stats.get(a, []))
+
+
+def _stat(ms: np.ndarray) -> str:
+    if ms.size == 0:
+        return "n/a"
+    return f"{np.median(ms):7.3f} {np.percentile(ms, 90):7.3f} {ms.max():7.2f}"
+
+
+def ring_scenario(m: int):
+    """M followers on a 1 m ring around the leader (leader's scaling benchmark)."""
+    from formation_env.scenarios import custom_scenario
+
+    ang = 2 * np.pi * np.arange(m) / m + np.pi / 2
+    chi = np.stack([np.cos(ang), np.sin(ang), np.zeros(m)], axis=1).round(6)
+    return custom_scenario(f"ring-{m}", [tuple(c) for c in chi])
+
+
+def _episode(scenario, solver: str, steps: int, seed: int, env_options: dict, policy_kwargs: dict):
+    env = formation_env.parallel_env(scenario, max_cycles=steps, **env_options)
+    t0 = time.perf_counter()
+    policies = make_policies(env, solver=solver, **policy_kwargs)
+    build = time.perf_counter() - t0
+    traj = run_episode(env, policies, seed=seed)
+    return traj, build
+
+
+def run_nmpc_bench(steps: int = 200, quick: bool = False, seed: int = 0, env_options: dict | None = None,
+                   policy_kwargs: dict | None = None, ipopt: bool = True, scaling: tuple[int, ...] | None = None,
+                   echo=None) -> str:
+    """Run the benchmark and return its report (a plain-text table). ``quick``: 40 steps, M = 1, 2."""
+    env_options = dict(env_options or {})
+    policy_kwargs = dict(policy_kwargs or {})
+    if quick:
+        steps = min(steps, 40)
+    scaling = scaling if scaling is not None else ((1, 2) if quick else (1, 2, 5, 10))
+    lines = [f"NMPC closed-loop benchmark: paper-2, {steps} steps (delta = 0.05 s), seed {seed}; "
+             "per-solve wall time [ms]: median p90 max"]
+    results = {}
+    for solver in ("fast", "ipopt") if ipopt else ("fast",):
+        traj, build = _episode("paper-2", solver, steps, seed, env_options, policy_kwargs)
+        agents = traj.agents
+        results[solver] = {
+            "leader": _times(traj, agents[:1]), "follower": _times(traj, agents[1:]),
+            "cost": traj.closed_loop_cost, "build": build, "fallbacks": _fallbacks(traj, agents),
+            "max_speed": float(np.max(traj.speed)), "final_err": float(np.asarray(traj.formation_error)[-1].max()),
+        }
+        if echo:
+            echo(f"  {solver}: done")
+    header = f"{'solver':8s} {'role':9s} {'median':>7s} {'p90':>7s} {'max':>7s}"
+    lines += ["", header, "-" * len(header)]
+    for solver, r in results.items():
+        for role in ("leader", "follower"):
+            lines.append(f"{solver:8s} {role:9s} {_stat(r[role])}")
+    lines.append("")
+    for solver, r in results.items():
+        lines.append(f"{solver:8s} closed-loop cost {r['cost']:10.3f}   fallbacks {r['fallbacks']:3d}   "
+                     f"max speed {r['max_speed']:.4f} m/s   final max formation error {100 * r['final_err']:.2f} cm"
+                     f"   build {r['build']:.1f} s")
+    if "ipopt" in results:
+        f, i = results["fast"], results["ipopt"]
+        for role in ("leader", "follower"):
+            ratio = np.median(i[role]) / np.median(f[role])
+            lines.append(f"speed-up (median ipopt / median fast), {role}: {ratio:.1f}x")
+        rel = (f["cost"] - i["cost"]) / abs(i["cost"])
+        lines.append(f"closed-loop cost, fast relative to ipopt: {100 * rel:+.2f} %")
+    lines += ["", f"leader scaling (fast, ring of M followers, {steps} steps): per-solve [ms]",
+              f"{'M':>3s} {'median':>7s} {'p90':>7s} {'max':>7s}   followers: median", "-" * 48]
+    for m in scaling:
+        traj, _ = _episode(ring_scenario(m), "fast", steps, seed, env_options, policy_kwargs)
+        lead, fol = _times(traj, traj.agents[:1]), _times(traj, traj.agents[1:])
+        lines.append(f"{m:3d} {_stat(lead)}   {np.median(fol):7.3f}")
+        if echo:
+            echo(f"  M={m}: done")
+    lines.append("")
+    lines.append("targets [ms]: follower <= 1.5, leader-2 <= 2, leader-5 <= 3 (paper, ACADO on i7-8750H: 2.2, 4, 11)")
+    return "\n".join(lines)
