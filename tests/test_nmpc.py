@@ -1,0 +1,214 @@
+"""NMPC reference policies (issue 3): convergence, fallbacks, locality, and the fast solver against IPOPT."""
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+import formation_env  # noqa: E402
+from baselines.nmpc import (  # noqa: E402
+    FollowerNmpc,
+    LeaderNmpc,
+    NmpcWeights,
+    SolverOptions,
+    core,  # noqa: E402
+    make_policies,
+)
+from baselines.rollout import run_episode  # noqa: E402
+from formation_env.dynamics import QuadrotorParams, hover_state, rotation_matrix, step  # noqa: E402
+from formation_env.rewards import CostWeights  # noqa: E402
+
+WEIGHTS = dict(q_A=1000.0)  # the tuned attitude weight (see the report in baselines/nmpc/leader.py)
+PARAMS = QuadrotorParams()
+DT = 0.05
+
+
+def _in_U(u, params=PARAMS):
+    lever = params.arm_length / 4
+    return (np.all(np.isfinite(u)) and -1e-12 <= u[0] <= params.thrust_max + 1e-9
+            and abs(u[1]) <= u[0] * lever + 1e-9 and abs(u[2]) <= u[0] * lever + 1e-9
+            and abs(u[3]) <= params.tau_z_max + 1e-12)
+
+
+def _follower_run(controller, steps, start=(0.3, 1.35, 0.15), v_leader=(0.05, 0.0, 0.0)):
+    v_l = np.array(v_leader)
+    x_l = np.zeros(3)
+    xi = hover_state(start)
+    errors, speeds = [], []
+    for _ in range(steps):
+        chi = rotation_matrix(xi[6:10]).T @ (x_l - xi[:3])  # eq. 6
+        u = controller.solve(xi, chi, v_l, v_l)
+        assert _in_U(u)
+        xi = step(xi, u, PARAMS, DT)
+        x_l = x_l + DT * v_l
+        errors.append(np.linalg.norm(controller.chi_hat - rotation_matrix(xi[6:10]).T @ (x_l - xi[:3])))
+        speeds.append(np.linalg.norm(xi[3:6]))
+    return np.array(errors), np.array(speeds), xi
+
+
+def test_follower_reaches_slot_behind_constant_velocity_leader():
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS))
+    errors, speeds, xi = _follower_run(ctrl, 200)
+    assert errors[0] > 0.3
+    assert errors[-1] < 0.02  # within 2 cm after 10 s
+    assert speeds.max() < PARAMS.v_max * 1.01  # eq. 3 (soft, 1 % tolerance)
+    assert abs(np.linalg.norm(xi[3:6]) - 0.05) < 0.01  # moving with the leader
+    assert ctrl.last_stats["status"] == "ok" and ctrl.last_stats["fallback"] is False
+    assert ctrl.solver.counters["fallbacks"] == 0
+
+
+def test_warm_start_plan_is_shifted_and_reset_forgets_it():
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS))
+    _follower_run(ctrl, 5)
+    plan = ctrl.plan.copy()
+    assert not np.allclose(plan, np.tile(ctrl.spec.limits.u_hover, (ctrl.horizon, 1)))
+    ctrl.reset()
+    assert np.allclose(ctrl.plan, np.tile(ctrl.spec.limits.u_hover, (ctrl.horizon, 1)))
+
+
+def test_leader_tracks_reference_velocity():
+    chi_hat = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    ctrl = LeaderNmpc(PARAMS, chi_hat, weights=NmpcWeights(**WEIGHTS))
+    xi = hover_state()
+    errs = []
+    for k in range(160):
+        t = (k + np.arange(ctrl.horizon + 1)) * DT
+        v_hat = np.stack([0.05 + 0 * t, 0.06 * np.sin(0.5 * t), 0 * t], axis=1)  # eq. 19
+        chi = chi_hat @ rotation_matrix(xi[6:10])  # followers on their slots: R^T chi_hat (leader body frame)
+        u = ctrl.solve(xi, chi, np.ones(2), v_hat)
+        assert _in_U(u)
+        xi = step(xi, u, PARAMS, DT)
+        errs.append(np.linalg.norm(v_hat[1] - xi[3:6]))
+    assert max(errs[-40:]) < 0.005  # tracks v_hat within 5 mm/s after 6 s
+    assert ctrl.solver.counters["fallbacks"] == 0
+
+
+def test_leader_mask_drops_invisible_follower():
+    chi_hat = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    ctrl = LeaderNmpc(PARAMS, chi_hat, weights=NmpcWeights(**WEIGHTS))
+    v_hat = np.tile([0.05, 0.0, 0.0], (ctrl.horizon + 1, 1))
+    u_a = ctrl.solve(hover_state(), chi_hat + [0.3, 0.0, 0.0], np.array([1.0, 0.0]), v_hat)
+    ctrl.reset()
+    far = chi_hat.copy()
+    far[1] = [0.0, -40.0, 0.0]  # an invisible follower's measurement is ignored whatever it says
+    u_b = ctrl.solve(hover_state(), far + [0.3, 0.0, 0.0] * np.array([[1], [0]]), np.array([1.0, 0.0]), v_hat)
+    np.testing.assert_allclose(u_a, u_b, atol=1e-9)
+
+
+def test_forced_failures_fall_back_to_shifted_plan_then_hover():
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS))
+    _follower_run(ctrl, 3)
+    plan = ctrl.plan.copy()
+    xi = hover_state((0.3, 1.35, 0.15))
+    xi_nan = xi.copy()
+    xi_nan[4] = np.nan
+    u = ctrl.solve(xi_nan, [0.0, -1.0, 0.0], np.zeros(3), np.zeros(3))  # NaN state: shifted plan
+    assert _in_U(u) and ctrl.last_stats["fallback"] and "fallback_shift" in ctrl.last_stats["status"]
+    np.testing.assert_allclose(u, ctrl.spec.limits.project(plan[0]))
+    ctrl.solver.options.time_limit = 0.0  # every solve is "too slow" from now on
+    statuses = []
+    for _ in range(ctrl.horizon + 2):
+        u = ctrl.solve(xi, [0.0, -1.0, 0.0], np.zeros(3), np.zeros(3))
+        assert _in_U(u)
+        statuses.append(ctrl.last_stats["status"])
+    assert statuses[0].startswith("fallback_shift (slow")
+    assert statuses[-1].startswith("fallback_hover")
+    np.testing.assert_allclose(u, ctrl.spec.limits.u_hover)
+    assert ctrl.last_stats["fallbacks"] == ctrl.horizon + 3
+    assert ctrl.solver.counters["slow"] == ctrl.horizon + 2
+
+
+def test_failed_ipopt_solve_is_reported_and_safe():
+    opts = SolverOptions(solver="ipopt", ipopt_options={"max_iter": 1})
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=opts)
+    u = ctrl.solve(hover_state((0.3, 1.35, 0.15)), [-0.3, -1.35, -0.15], np.zeros(3), np.zeros(3))
+    assert _in_U(u)
+    assert ctrl.last_stats["fallback"] and "fallback_hover" in ctrl.last_stats["status"]
+    assert "Maximum_Iterations" in ctrl.last_stats["status"]
+
+
+def test_compiled_code_is_cached():
+    FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
+    t0 = time.perf_counter()
+    again = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
+    assert time.perf_counter() - t0 < 2.0
+    if again.solver.compiled:
+        assert again.solver.build_info["cached"] in ("memory", "disk")
+
+
+def test_no_compiler_falls_back(monkeypatch):
+    monkeypatch.setattr(core, "find_compiler", lambda: None)
+    auto = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=SolverOptions(solver="auto"))
+    assert auto.solver.solver == "ipopt"
+    with pytest.warns(UserWarning, match="virtual machine"):
+        rti = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS),
+                           options=SolverOptions(solver="rti", compile=True))
+    assert rti.solver.solver == "rti" and not rti.solver.compiled
+    u = rti.solve(hover_state((0.3, 1.35, 0.15)), [-0.3, -1.35, -0.15], np.zeros(3), np.zeros(3))
+    assert _in_U(u) and rti.last_stats["status"] == "ok"
+
+
+def _env(scenario="paper-2", max_cycles=200, **options):
+    return formation_env.parallel_env(scenario, max_cycles=max_cycles, cost_weights=CostWeights(**WEIGHTS),
+                                      **options)
+
+
+def test_make_policies_act_in_action_space_from_own_observation_only():
+    env_a, env_b = _env(), _env()
+    pol_a, pol_b = make_policies(env_a), make_policies(env_b)
+    obs_a, _ = env_a.reset(seed=1)
+    env_b.reset(seed=2)  # a different world: policies built on it must not read it
+    for agent, obs in obs_a.items():
+        a1 = pol_a[agent](obs)
+        a2 = pol_b[agent](obs)
+        assert a1.dtype == np.float32 and a1.shape == (4,)
+        assert env_a.action_space(agent).contains(a1)
+        np.testing.assert_array_equal(a1, a2)
+        assert {"solve_time", "iterations", "status", "cost", "fallback"} <= set(pol_a[agent].last_stats)
+
+
+def test_paper2_closed_loop_reaches_formation():
+    env = _env(max_cycles=200)  # 10 s
+    traj = run_episode(env, make_policies(env), seed=0)
+    assert traj.termination_reason == ""
+    err = np.asarray(traj.formation_error)
+    assert err[-1].max() < 0.02  # every follower within 2 cm of its slot at t = 10 s
+    assert traj.time_to_formation() < 10.0  # below the 5 cm threshold from then on (the paper: t = 10 s)
+    assert np.max(traj.speed) < 1.01 * PARAMS.v_max
+    assert not any(s["fallback"] for st in traj.stats.values() for s in st)
+
+
+def test_fast_closed_loop_cost_within_5_percent_of_ipopt():
+    costs = {}
+    for solver in ("fast", "ipopt"):
+        env = _env(max_cycles=30)
+        costs[solver] = run_episode(env, make_policies(env, solver=solver), seed=0).closed_loop_cost
+    assert abs(costs["fast"] - costs["ipopt"]) <= 0.05 * abs(costs["ipopt"])
+
+
+@pytest.mark.slow
+def test_fast_closed_loop_cost_within_5_percent_of_ipopt_long():
+    costs = {}
+    for solver in ("fast", "ipopt"):
+        env = _env(max_cycles=200)
+        costs[solver] = run_episode(env, make_policies(env, solver=solver), seed=0).closed_loop_cost
+    assert abs(costs["fast"] - costs["ipopt"]) <= 0.05 * abs(costs["ipopt"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["paper-2", "paper-5"])
+def test_formation_under_30_percent_message_loss(scenario):
+    env = _env(scenario, max_cycles=400, message_loss=0.3)
+    traj = run_episode(env, make_policies(env), seed=0)
+    assert np.asarray(traj.formation_error)[-1].max() < 0.03
+    assert not any(s["fallback"] for st in traj.stats.values() for s in st)
+
+
+@pytest.mark.slow
+def test_paper5_closed_loop_reaches_formation():
+    env = _env("paper-5", max_cycles=400)
+    traj = run_episode(env, make_policies(env), seed=0)
+    assert traj.time_to_formation() < 10.0
+    assert np.asarray(traj.formation_error)[-1].max() < 0.02
