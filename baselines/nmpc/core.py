@@ -2,27 +2,40 @@
 
 The optimal control problem (OCP) of one agent, over N stages with inputs u_0..u_{N-1} (physical, eq. 2)::
 
-    min  sum_k ||r(z_k, u_k, p, p_k)||^2 + ||r_N(z_N, p, p_N)||^2 + sum_k (rho1 s_k + rho2 s_k^2)
+    min  sum_k ||r(z_k, u_k, p, p_k)||^2 + ||r_N(z_N, p, p_N)||^2 + 2 sum_k (rho1 s_k + rho2 s_k^2 / 2)
     s.t. z_{k+1} = F(z_k, u_k, p, p_k),   z_0 given                 (dynamics, eq. 2, plus the error propagation)
-         u_k in U                                                   (eq. 4, linear in u)
+         u_k in U                                                   (eq. 4)
          ||v(z_{k+1})||^2 - v_max^2 <= s_k,  s_k >= 0               (speed limit, eq. 3, softened with a slack)
 
-``z`` is the quadrotor state augmented with the propagated formation errors (eqs. 14-15 / 18); ``r`` stacks the
+``z`` is the quadrotor state augmented with the propagated formation errors (eqs. 15 / 18); ``r`` stacks the
 square-root-weighted error vectors so that ``||r||^2`` is the paper's stage cost (eqs. 12 / 17, squared weighted
-norms). Two solvers, selected by ``solver=``:
+norms). Two solvers, selected by ``SolverOptions.solver``:
 
-* ``"rti"`` (default): a real-time iteration (SQP-RTI, Diehl et al. 2005) in single shooting. One Gauss-Newton QP
-  per control step: the residual Jacobian and the condensed Hessian ``J^T J`` are produced by CasADi-generated C
-  (compiled once with the system C compiler, cached on disk by the hash of the generated source), the speed
-  constraint adds its exact curvature ``2 lambda_k Jv_k^T Jv_k`` (plain Gauss-Newton drifts past v_max), and the
-  dense QP (inputs + slacks) is solved by DAQP through ``casadi.conic``. Warm start by shifting the previous plan
-  and multipliers; a few untimed iterations at the first call (at v = 0 the linearised speed constraint has no
-  gradient). Without a C compiler the same functions run in CasADi's virtual machine (slower, same result).
-* ``"ipopt"``: the same OCP in multiple shooting, solved to convergence by IPOPT (exact Hessian): the reference.
+* ``"rti"`` (``make_policies(solver="fast")``): a real-time iteration (SQP-RTI, Diehl et al. 2005) of the
+  condensed (single-shooting) problem: one Gauss-Newton QP in the 4N inputs and N slacks per control step. The
+  QP's Hessian, gradient, constraint rows and bounds are assembled by CasADi-generated C (forward sensitivities
+  through the stage Jacobians), compiled once with the system C compiler and cached on disk by the SHA-256 of the
+  generated source; the dense QP is solved by DAQP through ``casadi.conic``; Python only copies arrays through
+  CasADi's zero-copy function buffers. Two curvature terms are added to Gauss-Newton because plain Gauss-Newton
+  fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k`` (it drifts past v_max otherwise) and, for the
+  leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``). Warm start: shift plan and multipliers by one
+  stage. The very first call runs ``startup_iterations`` untimed iterations (at v = 0 the linearised speed
+  constraint has no gradient); later restarts after a failure are timed.
+* ``"ipopt"``: the same OCP in multiple shooting, solved to convergence by CasADi + IPOPT (exact Hessian,
+  default tolerances, warm start from the shifted primal and dual solution): the reference the fast solver is
+  checked against, and the automatic choice where no C compiler exists.
 
-Failure handling (both solvers): a failed QP/NLP, a non-finite result, or a solve over ``time_limit`` keeps the
-shifted previous plan (``status="fallback_shift"``); after N such steps, or before any plan exists, hover
-(``status="fallback_hover"``). Every returned input is projected into U. Counted in ``stats``.
+Measured alternatives (this machine, follower, per QP): HPIPM on the multiple-shooting QP through
+``casadi.conic`` converged in 7 interior-point iterations but cost 1.3-1.6 ms (0.13 ms per iteration plus
+0.4 ms of interface), and needs ``inf`` lowered from 1e8 to converge; DAQP on the condensed QP with eq. 4's
+polytope as 80 general rows cost 3.3 ms; with the torque bound as a box at the iterate's thrust (below) and
+only the N speed rows general, 0.3-0.8 ms. numpy's multithreaded BLAS for J^T J was 4x slower than
+single-threaded on the shared two cores, hence the assembly in generated C.
+
+Failure handling (both solvers): a failed QP/NLP, a non-finite input or result, or a solve over ``time_limit``
+keeps the shifted previous plan (``status="fallback_shift (...)"``); after N such steps, or before any plan
+exists, hover (``status="fallback_hover (...)"``). Every returned input is projected into U and finite. The
+counts are in ``last_stats`` / ``counters``.
 """
 
 from __future__ import annotations
@@ -150,9 +163,10 @@ class SolverOptions:
         solver: "rti" (fast SQP-RTI, default), "ipopt" (converged reference) or "auto" (rti if a C compiler
             exists, else ipopt).
         compile: compile the RTI functions to C (default True when a compiler exists).
-        qp_solver: conic plugin for the RTI QP ("hpipm", structure-exploiting, default; any sparse conic works).
+        qp_solver: conic plugin for the dense RTI QP ("daqp" default; "qpoases" also works).
         rti_iterations: QP iterations per control step (1 = real-time iteration).
-        startup_iterations: untimed iterations at the first call (zero speed-constraint gradient at v = 0).
+        startup_iterations: iterations at the first call after construction / reset (untimed) and after a
+            failure (timed): at v = 0 the linearised speed constraint has zero gradient.
         slack_l1, slack_l2: soft speed-limit penalties rho1, rho2 (units of cost per (m/s)^2 of excess).
         time_limit: a solve slower than this [s] is reported and its result replaced by the shifted plan
             (None: no limit).
@@ -195,7 +209,7 @@ class OcpSolver:
         self.spec = spec
         self.options = options or SolverOptions()
         self.solver, self.compiled = _resolve_solver(self.options)
-        self.formulation = "multiple_shooting"
+        self.formulation = "nlp"
         self.N = spec.horizon
         self.nu = INPUT_DIM
         self.nU = self.N * self.nu
@@ -211,12 +225,8 @@ class OcpSolver:
 
     # ------------------------------------------------------------------------------------------------ build
     def _build_rti(self):
-        if self.options.qp_solver == "hpipm":
-            self.formulation = "multiple_shooting"
-            self._build_ms()
-        else:
-            self.formulation = "condensed"
-            self._build_condensed()
+        self.formulation = "condensed"
+        self._build_condensed()
 
     def _build_condensed(self):
         """Single-shooting (condensed) Gauss-Newton QP in the scaled input steps and speed slacks, for DAQP.
@@ -378,127 +388,6 @@ class OcpSolver:
         self.lam = np.maximum(self._qout["lam_a"], 0.0)
         return self.U + dw[: self.nU] * self._scale, cost
 
-    def _build_ms(self):
-        """Multiple-shooting Gauss-Newton QP of the OCP at the current iterate, in HPIPM's OCP layout.
-
-        Decision vector (deltas) w = [x_0, u_0, s_0, x_1, u_1, s_1, ..., x_N]; rows per stage k: the nz
-        dynamics gaps F(x_k, u_k) - x_{k+1}, then the 4 rows of eq. 4's polytope and the speed row
-        ||v(F(x_k, u_k))||^2 - s_k <= v_max^2 (eq. 3 at stage k+1, expressed through stage k's linearisation).
-        """
-        spec, N, nu = self.spec, self.N, self.nu
-        nz = spec.nz
-        nus = nu + 1  # inputs + speed slack
-        z = ca.SX.sym("z", nz)
-        u = ca.SX.sym("u", nus)
-        ps = ca.SX.sym("p", spec.n_p)
-        pk = ca.SX.sym("pk", spec.n_pk)
-        lk = ca.SX.sym("lam", 1)
-        zn = spec.dynamics(z, u[:nu], ps, pk)
-        xu = ca.vertcat(z, u)
-        r = spec.residual(z, u[:nu], ps, pk)
-        vn = zn[3:6]
-        c = ca.dot(vn, vn) - u[nu]
-        D = ca.DM(spec.limits.polytope())
-        g_lin = ca.mtimes(D, u[:nu])
-        # Gauss-Newton Hessian of the stage plus the speed constraint's curvature 2 lam Jv^T Jv
-        Jr = ca.jacobian(r, xu)
-        Jv = ca.jacobian(vn, xu)
-        Hk = ca.mtimes(Jr.T, Jr) + 2 * ca.fmax(lk, 0) * ca.mtimes(Jv.T, Jv)
-        Hk = Hk + ca.diag(ca.vertcat(ca.DM.zeros(nz + nu), self.options.slack_l2))
-        gk = ca.mtimes(Jr.T, r) + ca.vertcat(ca.DM.zeros(nz + nu), self.options.slack_l1)
-        Ak = ca.jacobian(zn, xu)
-        Ck = ca.vertcat(ca.jacobian(g_lin, xu), ca.jacobian(c, xu))
-        stage = ca.Function("stage", [z, u, ps, pk, lk],
-                            [Hk, gk, zn, Ak, ca.vertcat(g_lin, c), Ck, ca.dot(r, r)])
-        rN = spec.terminal(z, ps, pk)
-        JN = ca.jacobian(rN, z)
-        term = ca.Function("term", [z, ps, pk], [ca.mtimes(JN.T, JN), ca.mtimes(JN.T, rN), ca.dot(rN, rN)])
-        # assemble with MX calls (generated code keeps one copy of each stage function)
-        Z = ca.MX.sym("Z", nz, N + 1)
-        Us = ca.MX.sym("U", nus, N)
-        p = ca.MX.sym("p", spec.n_p)
-        P = ca.MX.sym("P", spec.n_pk, N + 1)
-        lam = ca.MX.sym("lam", N)
-        H_blocks, g_parts, A_rows, b_parts, cost = [], [], [], [], 0
-        ncol = (N + 1) * nz + N * nus
-        col = 0
-        for k in range(N):
-            Hk_, gk_, zn_, Ak_, gc_, Ck_, ck_ = stage(Z[:, k], Us[:, k], p, P[:, k], lam[k])
-            H_blocks.append(Hk_)
-            g_parts.append(gk_)
-            cost = cost + ck_
-            # dynamics rows: [A_k B_k -I] on columns (x_k, u_k, x_{k+1}); right-hand side -(gap)
-            dyn = ca.horzcat(ca.MX(nz, col), Ak_, -ca.MX.eye(nz), ca.MX(nz, ncol - col - nz - nus - nz))
-            con = ca.horzcat(ca.MX(5, col), Ck_, ca.MX(5, ncol - col - nz - nus))
-            A_rows += [dyn, con]
-            b_parts += [Z[:, k + 1] - zn_, gc_]
-            col += nz + nus
-        HN, gN, cN = term(Z[:, N], p, P[:, N])
-        H_blocks.append(HN)
-        g_parts.append(gN)
-        cost = cost + cN
-        H = ca.diagcat(*H_blocks)
-        A = ca.vertcat(*A_rows)
-        g = ca.vertcat(*g_parts)
-        b = ca.vertcat(*b_parts)  # dynamics rows: A dw = b (gap closing); constraint rows: current values
-        qp_data = ca.Function(f"{spec.name}_qp", [Z, Us, p, P, lam], [H, g, A, b, cost],
-                              ["Z", "U", "p", "P", "lam"], ["H", "g", "A", "b", "cost"])
-        if self.compiled:
-            try:
-                qp_data = compile_function(qp_data, self.build_info)
-            except RuntimeError as err:  # pragma: no cover - depends on the machine
-                warnings.warn(f"{err}; running the RTI in CasADi's virtual machine", stacklevel=3)
-                self.compiled = False
-        self._qp_data = qp_data
-        self._Hsp, self._Asp = H.sparsity(), A.sparsity()
-        opts = {"error_on_fail": False}
-        if self.options.qp_solver == "hpipm":
-            opts.update(N=N, nx=[nz] * (N + 1), nu=[nus] * N + [0], ng=[5] * N + [0],
-                        inf=1e3, hpipm={"mode": "balance", "iter_max": 50})
-        self._qp = ca.conic("qp", self.options.qp_solver, {"h": self._Hsp, "a": self._Asp}, opts)
-        # buffers: qp_data -> numpy (nonzeros) -> qp, no conversions on the hot path
-        self._nus, self._ncol = nus, ncol
-        self._nrow = A.shape[0]
-        self._in = {"Z": np.zeros(nz * (N + 1)), "U": np.zeros(nus * N), "p": np.zeros(spec.n_p),
-                    "P": np.zeros(spec.n_pk * (N + 1)), "lam": np.zeros(N)}
-        self._out = {"H": np.zeros(self._Hsp.nnz()), "g": np.zeros(ncol), "A": np.zeros(self._Asp.nnz()),
-                     "b": np.zeros(self._nrow), "cost": np.zeros(1)}
-        self._data_buf, _ = qp_data.buffer()
-        self._data_eval = self._data_buf._eval
-        for i, name in enumerate(qp_data.name_in()):
-            self._data_buf.set_arg(i, memoryview(self._in[name]))
-        for i, name in enumerate(qp_data.name_out()):
-            self._data_buf.set_res(i, memoryview(self._out[name]))
-        # bounds of the QP (deltas): rows and columns
-        lbu = np.append(spec.limits.lbu, 0.0)
-        ubu = np.append(spec.limits.ubu, np.inf)
-        self._lbw_abs = np.concatenate([np.concatenate([np.full(nz, -np.inf), lbu]) for _ in range(N)]
-                                       + [np.full(nz, -np.inf)])
-        self._ubw_abs = np.concatenate([np.concatenate([np.full(nz, np.inf), ubu]) for _ in range(N)]
-                                       + [np.full(nz, np.inf)])
-        dyn_mask = np.concatenate([np.concatenate([np.ones(nz, bool), np.zeros(5, bool)]) for _ in range(N)])
-        self._dyn_mask = dyn_mask
-        self._con_upper = np.tile(np.array([0.0, 0.0, 0.0, 0.0, spec.v_max ** 2]), N)
-        self._qin = {"h": self._out["H"], "g": self._out["g"], "a": self._out["A"],
-                     "lba": np.zeros(self._nrow), "uba": np.zeros(self._nrow),
-                     "lbx": np.zeros(ncol), "ubx": np.zeros(ncol)}
-        self._qout = {"x": np.zeros(ncol), "lam_a": np.zeros(self._nrow)}
-        self._qp_buf, _ = self._qp.buffer()
-        self._qp_eval = self._qp_buf._eval
-        for i, name in enumerate(self._qp.name_in()):
-            arr = self._qin.get(name)
-            if arr is None:
-                arr = np.zeros(self._qp.nnz_in(i))
-                self._qin[name] = arr
-            self._qp_buf.set_arg(i, memoryview(arr))
-        for i, name in enumerate(self._qp.name_out()):
-            arr = self._qout.get(name)
-            if arr is None:
-                arr = np.zeros(self._qp.nnz_out(i))
-                self._qout[name] = arr
-            self._qp_buf.set_res(i, memoryview(arr))
-        self._x_cols = np.concatenate([np.arange(k * (nz + nus), k * (nz + nus) + nz) for k in range(N + 1)])
-
     def _build_ipopt(self):
         spec, N, nu = self.spec, self.N, self.nu
         Z = ca.SX.sym("Z", spec.nz, N)  # z_1..z_N
@@ -552,8 +441,8 @@ class OcpSolver:
         self._plan_valid = 0  # how many stages of self.U are a real (shifted) plan
         self._x_ipopt = None
         self._lam_g = None
-        self._w = None
         self._first = True
+        self._untimed_startup = True
         self.last_stats: dict = {}
 
     def solve(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -565,26 +454,23 @@ class OcpSolver:
         stats: dict = {"solver": self.solver, "fallback": False}
         elapsed = 0.0
         U_new = None
+        U_prev, lam_prev = self.U.copy(), self.lam.copy()  # the shifted previous plan, kept for fallbacks
         if not (np.all(np.isfinite(z0)) and np.all(np.isfinite(p)) and np.all(np.isfinite(P))):
             info = {"status": "non_finite_input", "iterations": 0, "cost": float("nan")}
         else:
             try:
-                condensed = self.solver == "rti" and self.formulation == "condensed"
-                if self._first and self.solver == "rti":
-                    if condensed:
-                        self.lam = np.zeros(self.N)
-                        U_keep = self.U.copy()
-                        for _ in range(self.options.startup_iterations):  # untimed (zero gradient at v = 0)
-                            if self._solve_condensed(z0, p, P, 1)[0] is None:
-                                self.U = U_keep
-                                break
-                    else:
-                        self._init_rti(z0, p, P)
                 t0 = time.perf_counter()
-                if condensed:
+                if self._first and self.solver == "rti":
+                    self.lam = np.zeros(self.N)
+                    U_keep = self.U.copy()
+                    for _ in range(self.options.startup_iterations):  # untimed (zero gradient at v = 0)
+                        if self._solve_condensed(z0, p, P, 1)[0] is None:
+                            self.U = U_keep
+                            break
+                if self._untimed_startup:
+                    t0 = time.perf_counter()
+                if self.solver == "rti":
                     U_new, info = self._solve_condensed(z0, p, P, self.options.rti_iterations)
-                elif self.solver == "rti":
-                    U_new, info = self._solve_rti(z0, p, P, self.options.rti_iterations)
                 else:
                     U_new, info = self._solve_ipopt(z0, p, P)
                 elapsed = time.perf_counter() - t0
@@ -596,6 +482,7 @@ class OcpSolver:
             self.counters["slow"] += 1
             info["status"] = f"slow ({elapsed * 1e3:.1f} ms)"
         self._first = False
+        self._untimed_startup = False
         if ok:
             self.U = U_new
             self._plan_valid = self.N
@@ -604,7 +491,7 @@ class OcpSolver:
         else:
             self.counters["fallbacks"] += 1
             stats["fallback"] = True
-            self._w = None  # restart the RTI from the (shifted) plan next time
+            self.U, self.lam = U_prev, lam_prev
             self._x_ipopt = None
             self._lam_g = None
             self._first = True
@@ -631,10 +518,6 @@ class OcpSolver:
         nu = self.nu
         self.U = np.concatenate([self.U[nu:], self.U[-nu:]])
         self.lam = np.concatenate([self.lam[1:], self.lam[-1:]])
-        if self._w is not None:
-            blk = self.spec.nz + self._nus
-            w = self._w
-            self._w = np.concatenate([w[blk:], w[-(self._nus + self.spec.nz):]])
         if self._x_ipopt is not None:
             nz, N = self.spec.nz, self.N
             Z = self._x_ipopt[: nz * N].reshape(N, nz)
@@ -642,62 +525,6 @@ class OcpSolver:
             Z = np.vstack([Z[1:], Z[-1:]])
             S = np.concatenate([S[1:], S[-1:]])
             self._x_ipopt = np.concatenate([Z.ravel(), self.U, S])
-
-    def _plan_to_w(self, z0: np.ndarray) -> np.ndarray:
-        """Initial iterate from the current input plan: states by simulating the model from z0."""
-        N, nz, nu = self.N, self.spec.nz, self.nu
-        w = np.zeros(self._ncol)
-        blk = nz + self._nus
-        w[:nz] = z0
-        return w, blk, N, nu
-
-    def _init_rti(self, z0, p, P) -> None:
-        w, blk, N, nu = self._plan_to_w(z0)
-        for k in range(N):
-            w[k * blk: k * blk + self.spec.nz] = z0
-            w[k * blk + self.spec.nz: k * blk + self.spec.nz + nu] = self.U[k * nu:(k + 1) * nu]
-        w[N * blk:] = z0
-        self._w = w
-        self.lam = np.zeros(self.N)
-        for _ in range(self.options.startup_iterations):  # untimed: zero speed-limit gradient at v = 0
-            self._solve_rti(z0, p, P, 1)
-
-    def _solve_rti(self, z0, p, P, iterations):
-        nz, N = self.spec.nz, self.N
-        blk = nz + self._nus
-        ins = self._in
-        cost = float("nan")
-        for _ in range(iterations):
-            w = self._w
-            ins["Z"][:] = w[self._x_cols]
-            ins["U"][:] = np.delete(w, self._x_cols)
-            ins["p"][:] = p
-            ins["P"][:] = P.ravel(order="F")
-            ins["lam"][:] = self.lam
-            self._data_eval()
-            cost = float(self._out["cost"][0])
-            b = self._out["b"]
-            q = self._qin
-            dm = self._dyn_mask
-            q["lba"][dm] = b[dm]
-            q["uba"][dm] = b[dm]
-            q["lba"][~dm] = -np.inf
-            q["uba"][~dm] = self._con_upper - b[~dm]
-            q["lbx"][:] = self._lbw_abs - w
-            q["ubx"][:] = self._ubw_abs - w
-            q["lbx"][:nz] = z0 - w[:nz]
-            q["ubx"][:nz] = z0 - w[:nz]
-            self._qp_eval()
-            dw = self._qout["x"]
-            qst = self._qp_buf.stats()
-            if not np.all(np.isfinite(dw)) or not qst.get("success", True):
-                return None, {"status": f"qp_failed ({qst.get('return_status', '?')})",
-                              "iterations": 1, "cost": cost}
-            self._w = w + dw
-            self.lam = np.maximum(self._qout["lam_a"][~dm][4::5], 0.0)
-        w = self._w
-        U = np.concatenate([w[k * blk + nz: k * blk + nz + self.nu] for k in range(N)])
-        return U, {"status": "ok", "iterations": iterations, "cost": cost}
 
     def _solve_ipopt(self, z0, p, P):
         N, nz = self.N, self.spec.nz
