@@ -168,6 +168,8 @@ class SolverOptions:
         startup_iterations: iterations at the first call after construction / reset (untimed) and after a
             failure (timed): at v = 0 the linearised speed constraint has zero gradient.
         slack_l1, slack_l2: soft speed-limit penalties rho1, rho2 (units of cost per (m/s)^2 of excess).
+        speed_margin: the planned speed limit is v_max (1 - speed_margin): a one-iteration RTI linearises
+            ||v||^2 <= v_max^2 and otherwise overshoots it by up to ~0.3 %.
         time_limit: a solve slower than this [s] is reported and its result replaced by the shifted plan
             (None: no limit).
         ipopt_options: extra IPOPT options for ``solver="ipopt"``.
@@ -181,6 +183,7 @@ class SolverOptions:
     slack_l1: float = 1e3
     slack_l2: float = 1e5
     time_limit: float | None = None
+    speed_margin: float = 0.005
     ipopt_options: dict = field(default_factory=dict)
 
 
@@ -213,6 +216,7 @@ class OcpSolver:
         self.N = spec.horizon
         self.nu = INPUT_DIM
         self.nU = self.N * self.nu
+        self.speed_limit = spec.v_max * (1.0 - self.options.speed_margin)
         self.build_info: dict = {}
         t0 = time.perf_counter()
         if self.solver == "rti":
@@ -304,7 +308,7 @@ class OcpSolver:
         H = ca.diagcat(Hu, o.slack_l2 * ca.DM.eye(N))
         g = ca.vertcat(ca.mtimes(J.T, r_all), ca.DM.ones(N) * o.slack_l1)
         Arow = ca.horzcat(ca.mtimes(ca.vertcat(*crow), Dsc), -ca.DM.eye(N))
-        uba = spec.v_max ** 2 - ca.vertcat(*cval)
+        uba = self.speed_limit ** 2 - ca.vertcat(*cval)
         # box of eq. 4 in scaled step units, torque bound at the iterate's thrust
         lbU = ca.DM(np.tile(spec.limits.lbu, N))
         ubU = ca.DM(np.tile(spec.limits.ubu, N))
@@ -412,7 +416,7 @@ class OcpSolver:
             v = Z[3:6, k]
             g.append(ca.dot(v, v) - S[k])
             lbg.append(-np.inf)
-            ubg.append(spec.v_max ** 2)
+            ubg.append(self.speed_limit ** 2)
             zk = Z[:, k]
         rN = spec.terminal(zk, p, P[:, N])
         J += ca.dot(rN, rN)
