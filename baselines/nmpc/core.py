@@ -304,10 +304,9 @@ class OcpSolver:
         Dsc = ca.diag(scale)
         J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
         Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
-        Hu = ca.mtimes(J.T, J) + ca.mtimes(Jc.T, Jc)
-        H = ca.diagcat(Hu, o.slack_l2 * ca.DM.eye(N))
-        g = ca.vertcat(ca.mtimes(J.T, r_all), ca.DM.ones(N) * o.slack_l1)
-        Arow = ca.horzcat(ca.mtimes(ca.vertcat(*crow), Dsc), -ca.DM.eye(N))
+        H = ca.mtimes(J.T, J) + ca.mtimes(Jc.T, Jc)
+        g = ca.mtimes(J.T, r_all)
+        Arow = ca.mtimes(ca.vertcat(*crow), Dsc)
         uba = self.speed_limit ** 2 - ca.vertcat(*cval)
         # box of eq. 4 in scaled step units, torque bound at the iterate's thrust
         lbU = ca.DM(np.tile(spec.limits.lbu, N))
@@ -318,8 +317,8 @@ class OcpSolver:
         for k in range(N):
             lb += [lbU[4 * k], ca.fmax(lbU[4 * k + 1], -bnd[k]), ca.fmax(lbU[4 * k + 2], -bnd[k]), lbU[4 * k + 3]]
             ub += [ubU[4 * k], ca.fmin(ubU[4 * k + 1], bnd[k]), ca.fmin(ubU[4 * k + 2], bnd[k]), ubU[4 * k + 3]]
-        lbx = ca.vertcat((ca.vertcat(*lb) - U) / scale, ca.DM.zeros(N))
-        ubx = ca.vertcat((ca.vertcat(*ub) - U) / scale, ca.DM.inf(N))
+        lbx = (ca.vertcat(*lb) - U) / scale
+        ubx = (ca.vertcat(*ub) - U) / scale
         if True:  # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
             subs = [ca.MX(N, 1)]
             H, g, Arow, uba, lbx, ubx, r_all = ca.substitute([H, g, Arow, uba, lbx, ubx, r_all], [dS], subs)
@@ -342,18 +341,25 @@ class OcpSolver:
         self._data_buf, _ = qp_data.buffer()
         self._data_names = (qp_data.name_in(), qp_data.name_out())
         opts = {"error_on_fail": False}
-        self._qp = ca.conic("qp", o.qp_solver, {"h": ca.Sparsity.dense(nw, nw), "a": ca.Sparsity.dense(N, nw)},
-                            opts)
-        self._qin = {name: self._out[name] for name in ("h", "g", "a", "uba", "lbx", "ubx")}
-        self._qin["lba"] = np.full(N, -np.inf)
-        self._qout = {}
-        for i, name in enumerate(self._qp.name_in()):
-            if name not in self._qin:
-                self._qin[name] = np.zeros(self._qp.nnz_in(i))
-        for i, name in enumerate(self._qp.name_out()):
-            self._qout[name] = np.zeros(self._qp.nnz_out(i))
-        self._qp_buf, _ = self._qp.buffer()
-        self._qp_names = (self._qp.name_in(), self._qp.name_out())
+        # fast path: the speed rows as hard constraints (nU variables); when that QP is infeasible (the speed
+        # cannot be brought under the limit in time), the soft QP with one slack per stage (nU + N variables).
+        self._qp_hard = ca.conic("qp_hard", o.qp_solver,
+                                 {"h": ca.Sparsity.dense(nU, nU), "a": ca.Sparsity.dense(N, nU)}, opts)
+        self._qp_soft = ca.conic("qp_soft", o.qp_solver,
+                                 {"h": ca.Sparsity.dense(nw, nw), "a": ca.Sparsity.dense(N, nw)}, opts)
+        self._qin_hard = {name: self._out[name] for name in ("h", "g", "a", "uba", "lbx", "ubx")}
+        self._qin_hard["lba"] = np.full(N, -np.inf)
+        self._qin_soft = {"h": np.zeros(nw * nw), "g": np.zeros(nw), "a": np.zeros(N * nw), "uba": np.zeros(N),
+                          "lba": np.full(N, -np.inf), "lbx": np.zeros(nw), "ubx": np.zeros(nw)}
+        self._qp_bufs = {}
+        for key, qp, qin in (("hard", self._qp_hard, self._qin_hard), ("soft", self._qp_soft, self._qin_soft)):
+            for i, name in enumerate(qp.name_in()):
+                if name not in qin:
+                    qin[name] = np.zeros(qp.nnz_in(i))
+            qout = {name: np.zeros(qp.nnz_out(i)) for i, name in enumerate(qp.name_out())}
+            buf, _ = qp.buffer()
+            self._qp_bufs[key] = (buf, qin, qout, qp.name_in(), qp.name_out())
+        self._soft_count = 0
 
     def _solve_condensed(self, z0, p, P, iterations):
         cost = float("nan")
@@ -380,17 +386,45 @@ class OcpSolver:
             buf.set_res(i, memoryview(self._out[name]))
         buf._eval()
         cost = float(self._out["cost"][0])
-        qb = self._qp_buf
-        for i, name in enumerate(self._qp_names[0]):
-            qb.set_arg(i, memoryview(self._qin[name]))
-        for i, name in enumerate(self._qp_names[1]):
-            qb.set_res(i, memoryview(self._qout[name]))
-        qb._eval()
-        dw = self._qout["x"]
-        if not np.all(np.isfinite(dw)) or not qb.stats().get("success", True):
-            return None, cost
-        self.lam = np.maximum(self._qout["lam_a"], 0.0)
+        dw, lam = self._qp_solve("hard")
+        if dw is None:  # infeasible with hard speed rows: the soft QP (exact penalty rho1, rho2)
+            self._soft_count += 1
+            self._fill_soft()
+            dw, lam = self._qp_solve("soft")
+            if dw is None:
+                return None, cost
+        self.lam = np.maximum(lam, 0.0)
         return self.U + dw[: self.nU] * self._scale, cost
+
+    def _qp_solve(self, key):
+        buf, qin, qout, names_in, names_out = self._qp_bufs[key]
+        for i, name in enumerate(names_in):
+            buf.set_arg(i, memoryview(qin[name]))
+        for i, name in enumerate(names_out):
+            buf.set_res(i, memoryview(qout[name]))
+        buf._eval()
+        dw = qout["x"]
+        if not np.all(np.isfinite(dw)) or not buf.stats().get("success", True):
+            return None, None
+        return dw, qout["lam_a"]
+
+    def _fill_soft(self) -> None:
+        nU, N, o = self.nU, self.N, self.options
+        nw = nU + N
+        out, q = self._out, self._qin_soft
+        H = q["h"].reshape(nw, nw, order="F")  # views into the buffers
+        A = q["a"].reshape(N, nw, order="F")
+        H[:nU, :nU] = out["h"].reshape(nU, nU, order="F")
+        H[nU:, nU:] = np.eye(N) * o.slack_l2
+        q["g"][:nU] = out["g"]
+        q["g"][nU:] = o.slack_l1
+        A[:, :nU] = out["a"].reshape(N, nU, order="F")
+        A[:, nU:] = -np.eye(N)
+        q["uba"][:] = out["uba"]
+        q["lbx"][:nU] = out["lbx"]
+        q["ubx"][:nU] = out["ubx"]
+        q["lbx"][nU:] = 0.0
+        q["ubx"][nU:] = np.inf
 
     def _build_ipopt(self):
         spec, N, nu = self.spec, self.N, self.nu
