@@ -212,3 +212,88 @@ def test_paper5_closed_loop_reaches_formation():
     traj = run_episode(env, make_policies(env), seed=0)
     assert traj.time_to_formation() < 10.0
     assert np.asarray(traj.formation_error)[-1].max() < 0.02
+
+
+def test_overspeed_start_uses_soft_qp_and_recovers():
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS))
+    xi = hover_state((0.0, 1.0, 0.0))
+    xi[3:6] = [0.25, 0.0, 0.0]  # 2.5 x v_max: the hard speed rows cannot be met at the first stages
+    x_l = np.zeros(3)
+    speeds = []
+    for _ in range(60):
+        chi = rotation_matrix(xi[6:10]).T @ (x_l - xi[:3])
+        u = ctrl.solve(xi, chi, np.zeros(3), np.zeros(3))
+        assert _in_U(u)
+        xi = step(xi, u, PARAMS, DT)
+        speeds.append(np.linalg.norm(xi[3:6]))
+    assert ctrl.solver._soft_count > 0
+    assert ctrl.solver.counters["fallbacks"] == 0
+    assert speeds[-1] <= PARAMS.v_max
+
+
+def test_leader_sum_of_squares_mode():
+    chi_hat = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    ctrl = LeaderNmpc(PARAMS, chi_hat, weights=NmpcWeights(leader_error_mode="sum_of_squares", **WEIGHTS))
+    v_hat = np.tile([0.05, 0.0, 0.0], (ctrl.horizon + 1, 1))
+    # a symmetric displacement cancels in "sum" mode (eq. 9a) but not in "sum_of_squares"
+    shifted = chi_hat + [[0.0, 0.2, 0.0], [0.0, -0.2, 0.0]]
+    ctrl.solve(hover_state(), shifted, np.ones(2), v_hat)
+    cost_sos = ctrl.last_stats["cost"]
+    plain = LeaderNmpc(PARAMS, chi_hat, weights=NmpcWeights(**WEIGHTS))
+    plain.solve(hover_state(), shifted, np.ones(2), v_hat)
+    assert cost_sos > plain.last_stats["cost"] + 1.0
+    assert ctrl.last_stats["status"] == "ok"
+
+
+def test_follower_policy_dead_reckons_when_leader_not_visible():
+    env = _env()
+    pols = make_policies(env)
+    obs, _ = env.reset(seed=0)
+    pol = pols["follower_1"]
+    lay = env.unwrapped.observation_layout("follower_1")
+    pol(obs["follower_1"])
+    chi_seen = pol._chi.copy()
+    blind = obs["follower_1"].copy()
+    for name in ("d_FL", "beta_FL", "visible_L"):
+        blind[lay.slices[name]] = 0.0
+    action = pol(blind)
+    assert np.all(np.isfinite(action)) and env.action_space("follower_1").contains(action)
+    q = np.asarray(lay.get(obs["follower_1"], "q"), dtype=float)
+    v_f = np.asarray(lay.get(obs["follower_1"], "v"), dtype=float)
+    v_l = np.asarray(lay.get(obs["follower_1"], "w_v_L"), dtype=float)
+    expected = chi_seen + DT * rotation_matrix(q / np.linalg.norm(q)).T @ (v_l - v_f)  # eq. 18
+    np.testing.assert_allclose(pol._chi, expected, atol=1e-9)
+
+
+# Golden regression: the first 5 actions of paper-2 from fixed initial states (fast solver, explicit weights and
+# alpha). A change here means the controllers' behaviour changed: regenerate only on purpose.
+GOLDEN_ACTIONS = np.array([
+    [[-1.61867e-04, -1.2212023e-02, 1.43076941e-01, 6.44e-06],
+     [-8.1042007e-02, 4.67168152e-01, -1.40789434e-01, 5.7498161e-02],
+     [1.8174345e-02, 2.65886635e-01, 4.13159877e-01, 3.8609210e-02]],
+    [[1.48785e-04, 2.17245e-03, -8.2673758e-02, 4.335e-06],
+     [1.3692040e-02, -2.31817871e-01, 7.3735148e-02, 5.4743648e-02],
+     [-3.452271e-03, -1.83035836e-01, -2.72132933e-01, 3.8462751e-02]],
+    [[5.6117e-05, 6.050666e-03, -9.4146080e-02, 1.567e-06],
+     [1.8398222e-02, -2.84638315e-01, 9.6147068e-02, 4.4789530e-02],
+     [-1.7176947e-02, -2.03205779e-01, -3.02517503e-01, 3.2871038e-02]],
+    [[-4.8209e-05, 4.666669e-03, -3.9121225e-02, -3.5e-08],
+     [2.779099e-03, -1.34805590e-01, 4.5992166e-02, 3.2046024e-02],
+     [-1.741718e-03, -7.9648055e-02, -1.19183123e-01, 2.4996668e-02]],
+    [[1.906e-06, 1.719352e-03, 9.743617e-03, -6.8e-07],
+     [-2.5880583e-02, 1.8879810e-02, -1.2002331e-02, 2.1606930e-02],
+     [4.863654e-03, 4.2851482e-02, 6.3011520e-02, 1.8459855e-02]],
+])
+
+
+def test_golden_five_steps():
+    weights = CostWeights(q_F=10.0, q_V=10.0, q_R=0.1, q_A=1000.0, q_N=10.0, leader_error_mode="sum")
+    env = formation_env.parallel_env("paper-2", max_cycles=5, cost_weights=weights)
+    init = np.stack([hover_state((0, 0, 1.0)), hover_state((0.1, 1.15, 1.05)), hover_state((-0.1, -0.9, 0.95))])
+    pols = make_policies(env, alpha=0.5)
+    obs, _ = env.reset(seed=0, options={"initial_states": init})
+    for k in range(5):
+        actions = {a: pols[a](obs[a]) for a in env.agents}
+        got = np.stack([actions[a] for a in env.possible_agents])
+        np.testing.assert_allclose(got, GOLDEN_ACTIONS[k], atol=1e-5, err_msg=f"step {k}")
+        obs, *_ = env.step(actions)
