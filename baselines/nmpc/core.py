@@ -99,7 +99,13 @@ def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Fun
                 build_info.update(cached="memory", build_time=0.0)
             return _FUNCTION_CACHE[key]
         folder = cache_dir()
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            probe = folder / f".write-test-{os.getpid()}"
+            probe.touch()
+            probe.unlink()
+        except OSError:  # read-only home: cache for this process only
+            folder = Path(tempfile.mkdtemp(prefix="formation_env_nmpc_"))
         lib = folder / f"{fun.name()}_{key}.so"
         t0 = time.perf_counter()
         cached = "disk"
@@ -284,23 +290,32 @@ class OcpSolver:
             Jv = ca.horzcat(S[3:6, :], ca.MX(3, nu * (N - k - 1)))
             cval.append(ca.dot(v, v))
             crow.append(2 * ca.mtimes(v.T, Jv))
-            curv.append(ca.sqrt(2 * ca.fmax(lam[k], 0)) * Jv)
             vs.append(v)
             jvs.append(Jv)
         rN_, RzN = tj(zk, p, P[:, N])
         res.append(rN_)
         jrows.append(ca.mtimes(RzN, S))
         r_all = ca.vertcat(*res)
-        if eps is not None:
-            # mu_j = d cost / d s_j (s_j the smoothed speed used by stage j's dynamics, j >= 1), by reverse AD;
-            # curvature mu_j Jv^T Hs Jv, Hs = (I - v v^T / rho^2) / rho = L L^T, L = (I - v v^T / (rho (rho +
-            # eps))) / sqrt(rho), rho = sqrt(||v||^2 + eps^2).
-            mu = ca.gradient(ca.dot(r_all, r_all), dS)
-            for j in range(1, N):
-                v = vs[j - 1]
-                rho = ca.sqrt(ca.dot(v, v) + eps ** 2)
-                Lt = (ca.MX.eye(3) - ca.mtimes(v, v.T) / (rho * (rho + eps))) / ca.sqrt(rho)
-                curv.append(ca.sqrt(0.5 * ca.fmax(mu[j], 0)) * ca.mtimes(Lt, jvs[j - 1]))
+        # Curvature added to Gauss-Newton, per predicted velocity v = v_{k+1} (one 3x3 weight W_k per stage):
+        #   speed constraint ||v||^2 <= v_max^2 with multiplier lam_k:           a_k I,  a_k = 2 lam_k;
+        #   eq. 13's smoothed speed s = rho = sqrt(||v||^2 + eps^2) used by stage k+1, weighted by
+        #   mu = d cost / d s >= 0 (reverse AD; the QP objective is half the cost):  b_k (I - v v^T / rho^2),
+        #   b_k = mu / (2 rho).
+        # W_k = c1^2 (I - ...) in factored form L = c1 I + c2 v v^T (L^2 = W_k), rows L Jv_k (3 per stage).
+        mu = ca.gradient(ca.dot(r_all, r_all), dS) if eps is not None else None
+        for k in range(N):
+            a_k = 2 * ca.fmax(lam[k], 0)
+            v, Jv = vs[k], jvs[k]
+            if mu is None or k + 1 >= N:
+                curv.append(ca.sqrt(a_k) * Jv)
+                continue
+            rho2 = ca.dot(v, v) + eps ** 2
+            b_k = 0.5 * ca.fmax(mu[k + 1], 0) / ca.sqrt(rho2)
+            c1 = ca.sqrt(a_k + b_k)
+            c_par = ca.sqrt(a_k + b_k * eps ** 2 / rho2)  # eigenvalue^(1/2) along v
+            c2 = -b_k / (rho2 * (c_par + c1) + 1e-30)  # (c_par - c1) / ||v||^2, cancellation-free
+            L = c1 * ca.MX.eye(3) + c2 * ca.mtimes(v, v.T)
+            curv.append(ca.mtimes(L, Jv))
         Dsc = ca.diag(scale)
         J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
         Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
