@@ -5,8 +5,9 @@ comparable even on a noisy machine:
 
 1. paper-2 for ``steps`` control steps with ``solver="fast"`` (SQP-RTI on generated C + DAQP) and with
    ``solver="ipopt"`` (the same OCP, CasADi + IPOPT, default tolerances, warm start from the shifted solution):
-   per-solve wall time of the whole policy call's solver part (median, p90, max) for the leader and the pooled
-   followers, their ratio, and the closed-loop cost (sum over the episode and agents of the env's stage costs);
+   per-solve wall time of the solver (median, p90, max; ``last_stats["solve_time"]``) and of the whole policy call
+   (observation to action) for the leader and the pooled followers, the solver-time ratio, and the closed-loop
+   cost (sum over the episode and agents of the env's stage costs);
 2. the leader's scaling with the number of followers M = 1, 2, 5, 10 (followers on a 1 m ring), fast solver.
 """
 
@@ -25,6 +26,11 @@ TARGETS_MS = {"follower": 1.5, "leader-2": 2.0, "leader-5": 3.0}
 
 def _times(traj, agents) -> np.ndarray:
     return 1e3 * np.array([s["solve_time"] for a in agents for s in traj.stats.get(a, []) if "solve_time" in s])
+
+
+def _call_times(traj, cols) -> np.ndarray:
+    """Wall time of the whole policy call (observation parsing + solve + action conversion) [ms]."""
+    return 1e3 * np.asarray(traj.compute_time)[:, cols].ravel()
 
 
 def _fallbacks(traj, agents) -> int:
@@ -72,16 +78,18 @@ def run_nmpc_bench(steps: int = 200, quick: bool = False, seed: int = 0, env_opt
         agents = traj.agents
         results[solver] = {
             "leader": _times(traj, agents[:1]), "follower": _times(traj, agents[1:]),
+            "leader call": _call_times(traj, [0]), "follower call": _call_times(traj, list(range(1, len(agents)))),
             "cost": traj.closed_loop_cost, "build": build, "fallbacks": _fallbacks(traj, agents),
             "max_speed": float(np.max(traj.speed)), "final_err": float(np.asarray(traj.formation_error)[-1].max()),
         }
         if echo:
             echo(f"  {solver}: done")
-    header = f"{'solver':8s} {'role':9s} {'median':>7s} {'p90':>7s} {'max':>7s}"
+    header = (f"{'solver':8s} {'role':9s} {'median':>7s} {'p90':>7s} {'max':>7s}   "
+              f"whole policy call: {'median':>7s} {'p90':>7s} {'max':>7s}")
     lines += ["", header, "-" * len(header)]
     for solver, r in results.items():
         for role in ("leader", "follower"):
-            lines.append(f"{solver:8s} {role:9s} {_stat(r[role])}")
+            lines.append(f"{solver:8s} {role:9s} {_stat(r[role])}                    {_stat(r[role + ' call'])}")
     lines.append("")
     for solver, r in results.items():
         lines.append(f"{solver:8s} closed-loop cost {r['cost']:10.3f}   fallbacks {r['fallbacks']:3d}   "
