@@ -11,16 +11,16 @@ The optimal control problem (OCP) of one agent, over N stages with inputs u_0..u
 square-root-weighted error vectors so that ``||r||^2`` is the paper's stage cost (eqs. 12 / 17, squared weighted
 norms). Two solvers, selected by ``SolverOptions.solver``:
 
-* ``"rti"`` (``make_policies(solver="fast")``): a real-time iteration (SQP-RTI, Diehl et al. 2005) of the
-  condensed (single-shooting) problem: one Gauss-Newton QP in the 4N inputs and N slacks per control step. The
-  QP's Hessian, gradient, constraint rows and bounds are assembled by CasADi-generated C (forward sensitivities
-  through the stage Jacobians), compiled once with the system C compiler and cached on disk by the SHA-256 of the
-  generated source; the dense QP is solved by DAQP through ``casadi.conic``; Python only copies arrays through
-  CasADi's zero-copy function buffers. Two curvature terms are added to Gauss-Newton because plain Gauss-Newton
-  fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k`` (it drifts past v_max otherwise) and, for the
-  leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``). Warm start: shift plan and multipliers by one
-  stage. The very first call runs ``startup_iterations`` untimed iterations (at v = 0 the linearised speed
-  constraint has no gradient); later restarts after a failure are timed.
+* ``"rti"`` (``make_policies(solver="fast")``): a real-time iteration (SQP-RTI, Diehl et al. 2005) of the condensed
+  (single-shooting) problem: one Gauss-Newton QP in the 4N inputs per control step. The QP's Hessian, gradient,
+  constraint rows and bounds are assembled by CasADi-generated C (forward sensitivities through the stage
+  Jacobians), compiled once with the system C compiler and cached on disk by the SHA-256 of the generated source;
+  the dense QP is solved by DAQP through ``casadi.conic`` (speed rows hard; only if that QP is infeasible, again
+  with the N slacks); Python only copies arrays through CasADi's zero-copy function buffers. Two curvature terms are
+  added to Gauss-Newton because plain Gauss-Newton fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k``
+  (it drifts past v_max otherwise) and, for the leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``). Warm
+  start: shift plan and multipliers by one stage. The very first call runs ``startup_iterations`` untimed iterations
+  (at v = 0 the linearised speed constraint has no gradient); later restarts after a failure are timed.
 * ``"ipopt"``: the same OCP in multiple shooting, solved to convergence by CasADi + IPOPT (exact Hessian,
   default tolerances, warm start from the shifted primal and dual solution): the reference the fast solver is
   checked against, and the automatic choice where no C compiler exists.
@@ -29,7 +29,8 @@ Measured alternatives (this machine, follower, per QP): HPIPM on the multiple-sh
 ``casadi.conic`` converged in 7 interior-point iterations but cost 1.3-1.6 ms (0.13 ms per iteration plus
 0.4 ms of interface), and needs ``inf`` lowered from 1e8 to converge; DAQP on the condensed QP with eq. 4's
 polytope as 80 general rows cost 3.3 ms; with the torque bound as a box at the iterate's thrust (below) and
-only the N speed rows general, 0.3-0.8 ms. numpy's multithreaded BLAS for J^T J was 4x slower than
+only the N speed rows general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
+below; DAQP's cost is dominated by its O(n^3) set-up). numpy's multithreaded BLAS for J^T J was 4x slower than
 single-threaded on the shared two cores, hence the assembly in generated C.
 
 Failure handling (both solvers): a failed QP/NLP, a non-finite input or result, or a solve over ``time_limit``
@@ -239,15 +240,17 @@ class OcpSolver:
         self._build_condensed()
 
     def _build_condensed(self):
-        """Single-shooting (condensed) Gauss-Newton QP in the scaled input steps and speed slacks, for DAQP.
+        """Single-shooting (condensed) Gauss-Newton QP in the scaled input steps, for DAQP.
 
-        w = [dU / u_scale (N nu), s (N)]. The whole QP is assembled in generated C: forward sensitivities
+        Variables w = dU / u_scale (N nu). The whole QP is assembled in generated C: forward sensitivities
         through the stage Jacobians give the residual Jacobian J and the velocity Jacobians Jv_k; then
-        H = J^T J + sum_k 2 lam_k Jv_k^T Jv_k (Gauss-Newton plus the speed constraint's exact curvature),
-        g = J^T r, the linearised speed rows 2 v_k^T Jv_k dU - s_k <= v_max^2 - ||v_k||^2, and the box of eq. 4
-        with |tau_xy| <= T a_l / 4 taken at the iterate's thrust (the applied input is projected into U exactly).
-        Python only copies the inputs in and calls DAQP (no numpy BLAS on the hot path: its threads would
-        compete for the two cores).
+        H = J^T J + sum_k Jv_k^T W_k Jv_k (Gauss-Newton plus the exact curvature of the speed constraint and of
+        eq. 13's speed), g = J^T r, the linearised speed rows 2 v_k^T Jv_k dU <= v_lim^2 - ||v_k||^2, and the box
+        of eq. 4 with |tau_xy| <= T a_l / 4 taken at the iterate's thrust (the applied input is projected into U
+        exactly). The speed rows are first hard (N nu variables); if DAQP finds that QP infeasible, the same QP
+        with one slack per stage (penalty rho1 s + rho2 s^2 / 2, exact for multipliers below rho1) is solved.
+        Python only copies arrays through CasADi's function buffers and calls DAQP (no numpy BLAS on the hot
+        path: its threads compete for the two cores).
         """
         spec, N, nu = self.spec, self.N, self.nu
         nz = spec.nz
@@ -334,9 +337,8 @@ class OcpSolver:
             ub += [ubU[4 * k], ca.fmin(ubU[4 * k + 1], bnd[k]), ca.fmin(ubU[4 * k + 2], bnd[k]), ubU[4 * k + 3]]
         lbx = (ca.vertcat(*lb) - U) / scale
         ubx = (ca.vertcat(*ub) - U) / scale
-        if True:  # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
-            subs = [ca.MX(N, 1)]
-            H, g, Arow, uba, lbx, ubx, r_all = ca.substitute([H, g, Arow, uba, lbx, ubx, r_all], [dS], subs)
+        # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
+        H, g, Arow, uba, lbx, ubx, r_all = ca.substitute([H, g, Arow, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
         qp_data = ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
                               [ca.densify(H), ca.densify(g), ca.densify(Arow), uba, lbx, ubx, ca.dot(r_all, r_all)],
                               ["z0", "U", "p", "P", "lam"], ["h", "g", "a", "uba", "lbx", "ubx", "cost"])
