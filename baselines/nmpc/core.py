@@ -12,13 +12,14 @@ square-root-weighted error vectors so that ``||r||^2`` is the paper's stage cost
 norms). Two solvers, selected by ``SolverOptions.solver``:
 
 * ``"rti"`` (``make_policies(solver="fast")``): a real-time iteration (SQP-RTI, Diehl et al. 2005) of the condensed
-  (single-shooting) problem: one Gauss-Newton QP in the 4N inputs per control step. The QP's Hessian, gradient,
-  constraint rows and bounds are assembled by CasADi-generated C (forward sensitivities through the stage
-  Jacobians), compiled once with the system C compiler and cached on disk by the SHA-256 of the generated source;
-  the dense QP is solved by DAQP through ``casadi.conic`` (speed rows hard; only if that QP is infeasible, again
-  with the N slacks); Python only copies arrays through CasADi's zero-copy function buffers. Two curvature terms are
-  added to Gauss-Newton because plain Gauss-Newton fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k``
-  (it drifts past v_max otherwise) and, for the leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``). Warm
+  (single-shooting) problem: one Gauss-Newton QP in the 4N inputs per control step. The residual Jacobian (forward
+  sensitivities through the stage Jacobians), the constraint rows and the bounds come from CasADi-generated C, and H
+  = J^T J (plus curvature) and g = J^T r from a small C kernel that uses J's block-triangular structure; both are
+  compiled once with the system C compiler and cached on disk by the SHA-256 of the generated source; the dense QP
+  is solved by DAQP through ``casadi.conic`` (speed rows hard; only if that QP is infeasible, again with the N
+  slacks); Python only copies arrays through CasADi's zero-copy function buffers. Two curvature terms are added to
+  Gauss-Newton because plain Gauss-Newton fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k`` (it
+  drifts past v_max otherwise) and, for the leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``). Warm
   start: shift plan and multipliers by one stage. The very first call runs ``startup_iterations`` untimed iterations
   (at v = 0 the linearised speed constraint has no gradient); later restarts after a failure are timed.
 * ``"ipopt"``: the same OCP in multiple shooting, solved to convergence by CasADi + IPOPT (exact Hessian,
@@ -31,7 +32,8 @@ Measured alternatives (this machine, follower, per QP): HPIPM on the multiple-sh
 polytope as 80 general rows cost 3.3 ms; with the torque bound as a box at the iterate's thrust (below) and
 only the N speed rows general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
 below; DAQP's cost is dominated by its O(n^3) set-up). numpy's multithreaded BLAS for J^T J was 4x slower than
-single-threaded on the shared two cores, hence the assembly in generated C.
+single-threaded on the shared two cores, hence the assembly in C; CasADi's own sparse J^T J took 0.25 ms
+(follower) where the kernel takes 0.1 ms.
 
 Failure handling (both solvers): a failed QP/NLP, a non-finite input or result, or a solve over ``time_limit``
 keeps the shifted previous plan (``status="fallback_shift (...)"``); after N such steps, or before any plan
@@ -41,6 +43,7 @@ counts are in ``last_stats`` / ``counters``.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import shutil
@@ -99,14 +102,7 @@ def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Fun
             if build_info is not None:
                 build_info.update(cached="memory", build_time=0.0)
             return _FUNCTION_CACHE[key]
-        folder = cache_dir()
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            probe = folder / f".write-test-{os.getpid()}"
-            probe.touch()
-            probe.unlink()
-        except OSError:  # read-only home: cache for this process only
-            folder = Path(tempfile.mkdtemp(prefix="formation_env_nmpc_"))
+        folder = _writable_cache()
         lib = folder / f"{fun.name()}_{key}.so"
         t0 = time.perf_counter()
         cached = "disk"
@@ -126,6 +122,85 @@ def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Fun
         build_info.update(cached=cached, build_time=time.perf_counter() - t0, library=str(lib))
     _FUNCTION_CACHE[key] = ext
     return ext
+
+
+GN_KERNEL_SOURCE = r"""
+/* H = J^T J + C^T C (n x n, column-major), g = J^T r, for J (nr x n) and C (nc x n) column-major whose column j
+   is zero above row rs[j] (cs[j] for C): every entry is a contiguous dot product. */
+static double dot_from(const double* a, const double* b, int start, int end) {
+  double s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+  int k = start;
+  for (; k + 3 < end; k += 4) {
+    s0 += a[k] * b[k]; s1 += a[k + 1] * b[k + 1]; s2 += a[k + 2] * b[k + 2]; s3 += a[k + 3] * b[k + 3];
+  }
+  for (; k < end; ++k) s0 += a[k] * b[k];
+  return (s0 + s1) + (s2 + s3);
+}
+void gn_hessian(int nr, int nc, int n, const double* J, const double* r, const int* rs,
+                const double* C, const int* cs, double* H, double* g) {
+  for (int j = 0; j < n; ++j) {
+    const double* Jj = J + (long)j * nr;
+    const double* Cj = C + (long)j * nc;
+    g[j] = dot_from(Jj, r, rs[j], nr);
+    for (int i = j; i < n; ++i) {
+      const double* Ji = J + (long)i * nr;
+      const double* Ci = C + (long)i * nc;
+      int a = rs[i] > rs[j] ? rs[i] : rs[j];
+      int b = cs[i] > cs[j] ? cs[i] : cs[j];
+      double h = dot_from(Ji, Jj, a, nr) + dot_from(Ci, Cj, b, nc);
+      H[i + (long)j * n] = h;
+      H[j + (long)i * n] = h;
+    }
+  }
+}
+"""
+
+_KERNEL = None
+
+
+def gn_kernel(build_info: dict | None = None):
+    """The compiled ``gn_hessian`` C kernel (ctypes), cached on disk like the generated code; None on failure."""
+    global _KERNEL
+    if _KERNEL is not None:
+        return _KERNEL
+    cc = find_compiler()
+    if cc is None:
+        return None
+    key = hashlib.sha256((GN_KERNEL_SOURCE + cc + " ".join(CFLAGS)).encode()).hexdigest()[:20]
+    folder = _writable_cache()
+    lib = folder / f"gn_kernel_{key}.so"
+    if not lib.exists():
+        with tempfile.TemporaryDirectory() as tmp:
+            src = Path(tmp, "gn_kernel.c")
+            src.write_text(GN_KERNEL_SOURCE)
+            out = Path(tmp, lib.name)
+            proc = subprocess.run([cc, *CFLAGS, "-o", str(out), str(src)], capture_output=True, text=True)
+            if proc.returncode != 0:
+                warnings.warn(f"compiling the Gauss-Newton kernel failed, using numpy: {proc.stderr[-500:]}",
+                              stacklevel=3)
+                return None
+            staged = folder / f".{lib.name}.{os.getpid()}"
+            shutil.copyfile(out, staged)
+            os.replace(staged, lib)
+    dll = ctypes.CDLL(str(lib))
+    fun = dll.gn_hessian
+    fun.restype = None
+    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    fun.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ip, dp, ip, dp, dp]
+    _KERNEL = fun
+    return fun
+
+
+def _writable_cache() -> Path:
+    folder = cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError:  # read-only home: cache for this process only
+        folder = Path(tempfile.mkdtemp(prefix="formation_env_nmpc_"))
+    return folder
 
 
 @dataclass(frozen=True)
@@ -242,8 +317,8 @@ class OcpSolver:
     def _build_condensed(self):
         """Single-shooting (condensed) Gauss-Newton QP in the scaled input steps, for DAQP.
 
-        Variables w = dU / u_scale (N nu). The whole QP is assembled in generated C: forward sensitivities
-        through the stage Jacobians give the residual Jacobian J and the velocity Jacobians Jv_k; then
+        Variables w = dU / u_scale (N nu). The QP is assembled in C (generated code + ``gn_kernel``): forward
+        sensitivities through the stage Jacobians give the residual Jacobian J and the velocity Jacobians Jv_k; then
         H = J^T J + sum_k Jv_k^T W_k Jv_k (Gauss-Newton plus the exact curvature of the speed constraint and of
         eq. 13's speed), g = J^T r, the linearised speed rows 2 v_k^T Jv_k dU <= v_lim^2 - ||v_k||^2, and the box
         of eq. 4 with |tau_xy| <= T a_l / 4 taken at the iterate's thrust (the applied input is projected into U
@@ -322,8 +397,6 @@ class OcpSolver:
         Dsc = ca.diag(scale)
         J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
         Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
-        H = ca.mtimes(J.T, J) + ca.mtimes(Jc.T, Jc)
-        g = ca.mtimes(J.T, r_all)
         Arow = ca.mtimes(ca.vertcat(*crow), Dsc)
         uba = self.speed_limit ** 2 - ca.vertcat(*cval)
         # box of eq. 4 in scaled step units, torque bound at the iterate's thrust
@@ -338,10 +411,19 @@ class OcpSolver:
         lbx = (ca.vertcat(*lb) - U) / scale
         ubx = (ca.vertcat(*ub) - U) / scale
         # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
-        H, g, Arow, uba, lbx, ubx, r_all = ca.substitute([H, g, Arow, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
+        J, Jc, Arow, uba, lbx, ubx, r_all = ca.substitute([J, Jc, Arow, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
+        # J and Jc leave as dense column-major blocks; H = J^T J + Jc^T Jc and g = J^T r are formed by a small C
+        # kernel (gn_kernel) that uses their block-lower-triangular structure: column j (input stage j // 4) is
+        # zero above row rs[j] (resp. cs[j]), so every entry of H is one contiguous dot product.
         qp_data = ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
-                              [ca.densify(H), ca.densify(g), ca.densify(Arow), uba, lbx, ubx, ca.dot(r_all, r_all)],
-                              ["z0", "U", "p", "P", "lam"], ["h", "g", "a", "uba", "lbx", "ubx", "cost"])
+                              [ca.densify(J), ca.densify(Jc), r_all, ca.densify(Arow), uba, lbx, ubx,
+                               ca.dot(r_all, r_all)],
+                              ["z0", "U", "p", "P", "lam"], ["J", "Jc", "r", "a", "uba", "lbx", "ubx", "cost"])
+        nr_stage = res[0].shape[0]
+        self._nr, self._nc = r_all.shape[0], Jc.shape[0]
+        stage_of_col = np.arange(nu * N) // nu
+        self._rs = np.ascontiguousarray(stage_of_col * nr_stage, dtype=np.int32)
+        self._cs = np.ascontiguousarray(stage_of_col * 3, dtype=np.int32)
         if self.compiled:
             try:
                 qp_data = compile_function(qp_data, self.build_info)
@@ -364,7 +446,20 @@ class OcpSolver:
                                  {"h": ca.Sparsity.dense(nU, nU), "a": ca.Sparsity.dense(N, nU)}, opts)
         self._qp_soft = ca.conic("qp_soft", o.qp_solver,
                                  {"h": ca.Sparsity.dense(nw, nw), "a": ca.Sparsity.dense(N, nw)}, opts)
-        self._qin_hard = {name: self._out[name] for name in ("h", "g", "a", "uba", "lbx", "ubx")}
+        self._qin_hard = {name: self._out[name] for name in ("a", "uba", "lbx", "ubx")}
+        self._qin_hard["h"] = np.zeros(nU * nU)
+        self._qin_hard["g"] = np.zeros(nU)
+        self._kernel = gn_kernel(self.build_info) if self.compiled else None
+        if self._kernel is not None:
+            ptr = ctypes.POINTER
+            self._kargs = (ctypes.c_int(self._nr), ctypes.c_int(self._nc), ctypes.c_int(nU),
+                           self._out["J"].ctypes.data_as(ptr(ctypes.c_double)),
+                           self._out["r"].ctypes.data_as(ptr(ctypes.c_double)),
+                           self._rs.ctypes.data_as(ptr(ctypes.c_int)),
+                           self._out["Jc"].ctypes.data_as(ptr(ctypes.c_double)),
+                           self._cs.ctypes.data_as(ptr(ctypes.c_int)),
+                           self._qin_hard["h"].ctypes.data_as(ptr(ctypes.c_double)),
+                           self._qin_hard["g"].ctypes.data_as(ptr(ctypes.c_double)))
         self._qin_hard["lba"] = np.full(N, -np.inf)
         self._qin_soft = {"h": np.zeros(nw * nw), "g": np.zeros(nw), "a": np.zeros(N * nw), "uba": np.zeros(N),
                           "lba": np.full(N, -np.inf), "lbx": np.zeros(nw), "ubx": np.zeros(nw)}
@@ -403,6 +498,7 @@ class OcpSolver:
             buf.set_res(i, memoryview(self._out[name]))
         buf._eval()
         cost = float(self._out["cost"][0])
+        self._hessian()
         dw, lam = self._qp_solve("hard")
         if dw is None:  # infeasible with hard speed rows: the soft QP (exact penalty rho1, rho2)
             self._soft_count += 1
@@ -412,6 +508,17 @@ class OcpSolver:
                 return None, cost
         self.lam = np.maximum(lam, 0.0)
         return self.U + dw[: self.nU] * self._scale, cost
+
+    def _hessian(self) -> None:
+        """H = J^T J + Jc^T Jc and g = J^T r into the hard QP's buffers (C kernel, or numpy without a compiler)."""
+        if self._kernel is not None:
+            self._kernel(*self._kargs)
+            return
+        out, nU = self._out, self.nU
+        J = out["J"].reshape(nU, self._nr).T
+        Jc = out["Jc"].reshape(nU, self._nc).T
+        self._qin_hard["h"][:] = (J.T @ J + Jc.T @ Jc).ravel(order="F")
+        self._qin_hard["g"][:] = J.T @ out["r"]
 
     def _qp_solve(self, key):
         buf, qin, qout, names_in, names_out = self._qp_bufs[key]
@@ -431,9 +538,9 @@ class OcpSolver:
         out, q = self._out, self._qin_soft
         H = q["h"].reshape(nw, nw, order="F")  # views into the buffers
         A = q["a"].reshape(N, nw, order="F")
-        H[:nU, :nU] = out["h"].reshape(nU, nU, order="F")
+        H[:nU, :nU] = self._qin_hard["h"].reshape(nU, nU, order="F")
         H[nU:, nU:] = np.eye(N) * o.slack_l2
-        q["g"][:nU] = out["g"]
+        q["g"][:nU] = self._qin_hard["g"]
         q["g"][nU:] = o.slack_l1
         A[:, :nU] = out["a"].reshape(N, nU, order="F")
         A[:, nU:] = -np.eye(N)
