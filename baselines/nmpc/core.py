@@ -78,7 +78,10 @@ def find_compiler() -> str | None:
     return None
 
 
-CFLAGS = ("-O3", "-fPIC", "-shared")
+# Generated code: -O1 compiles 40 % faster than -O3 (leader-5: 8 s instead of 13 s) and ran as fast (its hot
+# loop, J^T J, is in the kernel, which gets -O3).
+CFLAGS = ("-O1", "-fPIC", "-shared")
+KERNEL_CFLAGS = ("-O3", "-fPIC", "-shared")
 
 
 def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Function:
@@ -166,7 +169,7 @@ def gn_kernel(build_info: dict | None = None):
     cc = find_compiler()
     if cc is None:
         return None
-    key = hashlib.sha256((GN_KERNEL_SOURCE + cc + " ".join(CFLAGS)).encode()).hexdigest()[:20]
+    key = hashlib.sha256((GN_KERNEL_SOURCE + cc + " ".join(KERNEL_CFLAGS)).encode()).hexdigest()[:20]
     folder = _writable_cache()
     lib = folder / f"gn_kernel_{key}.so"
     if not lib.exists():
@@ -174,7 +177,7 @@ def gn_kernel(build_info: dict | None = None):
             src = Path(tmp, "gn_kernel.c")
             src.write_text(GN_KERNEL_SOURCE)
             out = Path(tmp, lib.name)
-            proc = subprocess.run([cc, *CFLAGS, "-o", str(out), str(src)], capture_output=True, text=True)
+            proc = subprocess.run([cc, *KERNEL_CFLAGS, "-o", str(out), str(src)], capture_output=True, text=True)
             if proc.returncode != 0:
                 warnings.warn(f"compiling the Gauss-Newton kernel failed, using numpy: {proc.stderr[-500:]}",
                               stacklevel=3)
