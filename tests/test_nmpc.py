@@ -140,8 +140,12 @@ def test_compiled_code_is_cached():
 
 def test_no_compiler_falls_back(monkeypatch):
     monkeypatch.setattr(core, "find_compiler", lambda: None)
-    auto = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=SolverOptions(solver="auto"))
+    with pytest.warns(UserWarning, match="IPOPT"):
+        auto = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=SolverOptions(solver="auto"))
     assert auto.solver.solver == "ipopt"
+    with pytest.warns(UserWarning, match="IPOPT"):
+        pols = make_policies(_env(), solver="fast")
+    assert all(p.controller.solver.solver == "ipopt" for p in pols.values())
     with pytest.warns(UserWarning, match="virtual machine"):
         rti = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS),
                            options=SolverOptions(solver="rti", compile=True))

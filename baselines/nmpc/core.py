@@ -277,6 +277,9 @@ def _resolve_solver(options: SolverOptions) -> tuple[str, bool]:
     solver = options.solver
     if solver == "auto":
         solver = "rti" if has_cc else "ipopt"
+        if not has_cc:
+            warnings.warn("no C compiler found ($CC, gcc, cc, clang): the NMPC uses CasADi + IPOPT (slower); "
+                          "install a C compiler for the fast solver", stacklevel=3)
     if solver not in ("rti", "ipopt"):
         raise ValueError(f"unknown solver {options.solver!r}; use 'rti', 'ipopt' or 'auto'")
     do_compile = has_cc if options.compile is None else bool(options.compile)

@@ -25,7 +25,9 @@ from baselines.nmpc.core import SolverOptions
 from baselines.nmpc.follower import FollowerNmpc
 from baselines.nmpc.leader import DEFAULT_ALPHA, LeaderNmpc
 
-SOLVER_ALIASES = {"fast": "rti", "rti": "rti", "ipopt": "ipopt", "auto": "auto"}
+# "fast": the compiled SQP-RTI where a C compiler exists, else CasADi + IPOPT (with a warning). "rti" forces the
+# RTI, which without a compiler runs in CasADi's virtual machine (~8 ms per follower solve, still faster than IPOPT).
+SOLVER_ALIASES = {"fast": "auto", "auto": "auto", "rti": "rti", "ipopt": "ipopt"}
 
 
 def _rotation(q: np.ndarray) -> np.ndarray:
@@ -155,7 +157,9 @@ def make_policies(env, solver: str = "fast", weights=None, alpha: float = DEFAUL
 
     Args:
         env: the environment; its scenario gives each agent's desired offset, parameters, delta and N.
-        solver: "fast" (SQP-RTI, generated C; default), "ipopt" (converged reference) or "auto".
+        solver: "fast" (default: SQP-RTI on compiled generated C; CasADi + IPOPT where no C compiler exists),
+            "rti" (the RTI even without a compiler, then in CasADi's virtual machine) or "ipopt" (converged
+            reference).
         weights: cost weights (default: the env's own ``CostWeights``, so the NMPC minimises the env's cost).
         alpha: eq. 13's tuning parameter of the leader [1/m].
         options: full ``SolverOptions`` (overrides ``solver``).
