@@ -3,6 +3,13 @@
 The paper gives no values. The env's ``formation_env.rewards.CostWeights`` is the single source of the defaults;
 ``NmpcWeights.resolve`` reads it when available (any object with the same fields works) and otherwise uses the
 same documented defaults. All weighted norms are squared, ``||e||_Q = e^T Q e`` with diagonal Q.
+
+Tuning note (closed loop, 40 s, seed 0): the attitude term Q_A e_R^2 is quartic in the rotation angle
+(e_R = 2 sin^2(angle / 2)), so with Q_A = 1 nothing holds the yaw, which the formation error in the body frame
+(eqs. 9b, 18) does not fix either: the followers drift by 10-15 deg of yaw and paper-2 ends 10 cm off formation
+(RMS). Q_A = 1000 holds the yaw (10 deg costs about as much as 5 cm of formation error) while a 0.01 rad tilt,
+enough for the accelerations of this task, costs nothing: paper-2 reaches formation (all errors < 5 cm) at
+t = 2.55 s and paper-5 at 2.9 s, final RMS 0.5 cm. Recommended default: q_A = 1000, the rest as below.
 """
 
 from __future__ import annotations
