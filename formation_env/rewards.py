@@ -20,8 +20,8 @@ penalise the hover thrust itself and bias every controller downwards). Penalties
   per such follower, to the leader);
 * ``speed_penalty * max(0, ||v|| - v_max) / v_max`` for exceeding the speed limit of eq. 3.
 
-Scale: at the start (followers 0.25 m off their slots, at rest) a follower's reward is about -0.6 per step; in
-formation it is about -1e-3 per step; a disconnected step costs 10.
+Scale (paper-5, seed 0): a follower 0.2 m off its slot at rest gets about -0.5 per step; the PD baseline in
+formation (2 cm error) about -5e-3 per step; a disconnected step costs 10.
 """
 
 from __future__ import annotations
@@ -48,7 +48,11 @@ def _vec(value: Sequence[float] | float, n: int, name: str) -> tuple[float, ...]
 class CostWeights:
     """Weights of the stage and terminal costs (eqs. 12, 17), shared by the env's reward and the NMPC.
 
-    The paper gives no values; these are ours, tuned in closed loop with the NMPC baselines.
+    The paper gives no values; these are ours, tuned in closed loop with the NMPC baselines. Q_A is large
+    because e_R = 2 sin^2(angle / 2) makes the attitude term quartic in the angle: with Q_A = 1 nothing holds the
+    yaw (which the body-frame formation error of eqs. 9b and 18 does not fix either), the NMPC followers drift
+    10-15 deg in yaw and end ~10 cm off formation; Q_A = 1000 makes 10 deg of yaw cost about as much as 5 cm of
+    formation error while the 0.01 rad tilts this task needs cost nothing (see ``baselines/nmpc/weights.py``).
 
     Attributes:
         q_F: diagonal of Q_F on the formation error [1/m^2] (3 values or one scalar).
@@ -64,7 +68,7 @@ class CostWeights:
     q_F: tuple[float, ...] | float = 10.0
     q_V: tuple[float, ...] | float = 10.0
     q_R: tuple[float, ...] | float = 0.1
-    q_A: float = 1.0
+    q_A: float = 1000.0
     q_N: tuple[float, ...] | float = 10.0
     leader_error_mode: str = "sum"
     disconnect_penalty: float = 10.0
