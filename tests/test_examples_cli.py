@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from baselines.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ["random_rollout.py", "pd_paper5.py"]
+EXAMPLES = ["random_rollout.py", "pd_paper5.py", "nmpc_closed_loop.py"]
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
@@ -36,3 +36,14 @@ def test_cli_bench_env_prints_ratio():
     result = CliRunner().invoke(main, ["bench", "env", "--seconds", "0.2"])
     assert result.exit_code == 0, result.output
     assert "paper-5" in result.output and "steps/s" in result.output
+
+
+def test_cli_paper_short_run_writes_figures_and_table(tmp_path):
+    pytest.importorskip("casadi")
+    out = tmp_path / "paper"
+    result = CliRunner().invoke(main, ["paper", "--max-cycles", "40", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "| paper-2 |" in result.output and "| paper-5 |" in result.output and "real-time factor" in result.output
+    for name in ("fig2_paper-2_xy.png", "fig3_paper-2_bearing_error.png", "fig4_paper-2_velocity_error.png",
+                 "fig5_paper-5_xy.png", "fig6_paper-5_leader_errors.png", "results.md"):
+        assert (out / name).stat().st_size > 0, name
