@@ -42,7 +42,7 @@ from baselines.nmpc.model import (
     discrete_step,
     rotation_matrix,
 )
-from baselines.nmpc.weights import NmpcWeights
+from baselines.nmpc.weights import NmpcWeights, resolve_weights, sqrt_weight
 
 
 def follower_spec(params, weights: NmpcWeights, delta: float = 0.05, horizon: int = 20,
@@ -64,13 +64,13 @@ def follower_spec(params, weights: NmpcWeights, delta: float = 0.05, horizon: in
     e_v = ca.mtimes(rt, v_hat - v)  # eq. 9b: v_hat_F - v_F in the follower body frame
     e_u = (u - limits.u_hover) / limits.u_scale
     r = ca.vertcat(
-        weights.sqrt("q_F") * e,  # 17b
-        weights.sqrt("q_V") * e_v,  # 17a, velocity part
-        weights.sqrt("q_R") * e_u,  # 17a, input part
+        sqrt_weight(weights, "q_F") * e,  # 17b
+        sqrt_weight(weights, "q_V") * e_v,  # 17a, velocity part
+        sqrt_weight(weights, "q_R") * e_u,  # 17a, input part
         np.sqrt(weights.q_A) * attitude_error(q),  # 17c
     )
     residual = ca.Function("follower_r", [z, u, p, pk], [r])
-    terminal = ca.Function("follower_rN", [z, p, pk], [weights.sqrt("q_N") * e_v])  # 17d
+    terminal = ca.Function("follower_rN", [z, p, pk], [sqrt_weight(weights, "q_N") * e_v])  # 17d
     key = f"follower_N{horizon}"
     return OcpSpec(key, STATE_DIM + 3, 6, 0, horizon, dynamics, residual, terminal, limits, float(params.v_max))
 
@@ -81,7 +81,7 @@ class FollowerNmpc:
     Args:
         params: the follower's ``QuadrotorParams``.
         chi_hat_FL: desired relative position of the leader in the follower's body frame (eq. 7) [m].
-        weights: ``NmpcWeights`` / env ``CostWeights`` / None (the env's defaults).
+        weights: env ``CostWeights`` or None (the env's defaults).
         delta, horizon: sampling time [s] and N (section 5: 0.05 s, 20).
         options: ``SolverOptions`` (solver="rti" | "ipopt" | "auto", ...).
     """
@@ -90,7 +90,7 @@ class FollowerNmpc:
                  options: SolverOptions | None = None, substeps: int = RK4_SUBSTEPS):
         self.params = params
         self.chi_hat = np.asarray(chi_hat_FL, dtype=float).reshape(3)
-        self.weights = NmpcWeights.resolve(weights)
+        self.weights = resolve_weights(weights)
         self.delta = float(delta)
         self.horizon = int(horizon)
         self.spec = follower_spec(params, self.weights, delta, horizon, substeps)

@@ -45,7 +45,7 @@ import numpy as np
 
 from baselines.nmpc.core import OcpSolver, OcpSpec, SolverOptions
 from baselines.nmpc.model import INPUT_DIM, RK4_SUBSTEPS, STATE_DIM, InputLimits, attitude_error, discrete_step
-from baselines.nmpc.weights import NmpcWeights
+from baselines.nmpc.weights import NmpcWeights, resolve_weights, sqrt_weight
 
 DEFAULT_ALPHA = 0.5  # [1/m], eq. 13; see the module docstring for the choice
 _EPS = 1e-9
@@ -74,7 +74,7 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
     dynamics_s = ca.Function("leader_fs", [z, u, p, pk, speed], [z_next])
     z_next_v = dynamics_s(z, u, p, pk, ca.sqrt(ca.dot(v, v) + SPEED_SMOOTHING ** 2))
     dynamics = ca.Function("leader_f", [z, u, p, pk], [z_next_v])
-    sq_f = weights.sqrt("q_F")
+    sq_f = sqrt_weight(weights, "q_F")
     errs = [p[i] * z[STATE_DIM + 3 * i: STATE_DIM + 3 * i + 3] for i in range(m)]
     if weights.leader_error_mode == "sum":
         r_form = [sq_f * sum(errs[1:], errs[0])]  # eqs. 9a / 14: vectors summed, then the norm (12b)
@@ -83,12 +83,12 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
     e_u = (u - limits.u_hover) / limits.u_scale
     r = ca.vertcat(
         *r_form,  # 12b
-        weights.sqrt("q_V") * (pk - v),  # 12a, velocity part (inertial, eq. 9a)
-        weights.sqrt("q_R") * e_u,  # 12a, input part
+        sqrt_weight(weights, "q_V") * (pk - v),  # 12a, velocity part (inertial, eq. 9a)
+        sqrt_weight(weights, "q_R") * e_u,  # 12a, input part
         np.sqrt(weights.q_A) * attitude_error(q),  # 12c
     )
     residual = ca.Function("leader_r", [z, u, p, pk], [r])
-    terminal = ca.Function("leader_rN", [z, p, pk], [weights.sqrt("q_N") * (pk - v)])  # 12d
+    terminal = ca.Function("leader_rN", [z, p, pk], [sqrt_weight(weights, "q_N") * (pk - v)])  # 12d
     name = f"leader_M{m}_N{horizon}_{weights.leader_error_mode}"
     return OcpSpec(name, STATE_DIM + 3 * m, 2 * m, 3, horizon, dynamics, residual, terminal, limits,
                    float(params.v_max), dynamics_s=dynamics_s, speed_smoothing=SPEED_SMOOTHING)
@@ -101,7 +101,7 @@ class LeaderNmpc:
         params: the leader's ``QuadrotorParams``.
         chi_hat_LF: (M, 3) desired relative positions of the followers in the leader's body frame (eq. 7) [m].
         follower_v_max: v_max of each follower (eq. 13), scalar or (M,) [m/s]; default the leader's v_max.
-        weights: ``NmpcWeights`` / env ``CostWeights`` / None (the env's defaults).
+        weights: env ``CostWeights`` or None (the env's defaults).
         alpha: eq. 13's tuning parameter [1/m].
         delta, horizon: sampling time [s] and N.
         options: ``SolverOptions``.
@@ -115,7 +115,7 @@ class LeaderNmpc:
         self.m = self.chi_hat.shape[0]
         vmax = params.v_max if follower_v_max is None else follower_v_max
         self.follower_v_max = np.broadcast_to(np.asarray(vmax, dtype=float), (self.m,)).copy()
-        self.weights = NmpcWeights.resolve(weights)
+        self.weights = resolve_weights(weights)
         self.alpha = float(alpha)
         self.delta = float(delta)
         self.horizon = int(horizon)

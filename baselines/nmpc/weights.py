@@ -1,8 +1,8 @@
 """Cost weights of the NMPC stage costs (eqs. 12, 17), shared with the env's reward.
 
-The paper gives no values. The env's ``formation_env.rewards.CostWeights`` is the single source of the defaults;
-``NmpcWeights.resolve`` reads it when available (any object with the same fields works) and otherwise uses the
-same documented defaults. All weighted norms are squared, ``||e||_Q = e^T Q e`` with diagonal Q.
+The paper gives no values. The env's ``formation_env.rewards.CostWeights`` is the one definition of the weights
+and their defaults: the NMPC uses it directly, so the controllers minimise exactly the stage costs the env
+rewards. All weighted norms are squared, ``||e||_Q = e^T Q e`` with diagonal Q.
 
 Tuning note (closed loop, 40 s, seed 0): the attitude term Q_A e_R^2 is quartic in the rotation angle
 (e_R = 2 sin^2(angle / 2)), so with Q_A = 1 nothing holds the yaw, which the formation error in the body frame
@@ -14,50 +14,22 @@ t = 2.55 s and paper-5 at 2.9 s, final RMS 0.5 cm. Recommended default: q_A = 10
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from formation_env.rewards import CostWeights
 
-@dataclass(frozen=True)
-class NmpcWeights:
-    """Diagonal weights: formation Q_F (3), velocity Q_V (3), input Q_R (4, on the dimensionless deviation from
-    hover), attitude Q_A (scalar), terminal velocity Q_N (3); and the leader's formation-error mode
-    ("sum": eq. 9a as printed, sum of error vectors then norm; "sum_of_squares": sum of per-follower norms)."""
+NmpcWeights = CostWeights  # the NMPC's weights are the env's reward weights (one definition)
 
-    q_F: tuple = (10.0, 10.0, 10.0)
-    q_V: tuple = (10.0, 10.0, 10.0)
-    q_R: tuple = (0.1, 0.1, 0.1, 0.1)
-    q_A: float = 1.0
-    q_N: tuple = (10.0, 10.0, 10.0)
-    leader_error_mode: str = "sum"
 
-    def __post_init__(self) -> None:
-        for name, size in (("q_F", 3), ("q_V", 3), ("q_R", 4), ("q_N", 3)):
-            value = np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (size,))
-            if np.any(value < 0) or not np.all(np.isfinite(value)):
-                raise ValueError(f"NmpcWeights.{name} must be finite and >= 0, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, tuple(float(x) for x in value))
-        object.__setattr__(self, "q_A", float(np.asarray(self.q_A).reshape(-1)[0]))
-        if self.leader_error_mode not in ("sum", "sum_of_squares"):
-            raise ValueError(f"leader_error_mode must be 'sum' or 'sum_of_squares', got {self.leader_error_mode!r}")
+def resolve_weights(weights: CostWeights | None = None) -> CostWeights:
+    """``weights``, or the env's defaults for None; anything else is a ``TypeError``."""
+    if weights is None:
+        return CostWeights()
+    if not isinstance(weights, CostWeights):
+        raise TypeError(f"weights must be a formation_env.rewards.CostWeights, got {type(weights).__name__}")
+    return weights
 
-    @classmethod
-    def resolve(cls, weights=None) -> "NmpcWeights":
-        """``weights`` (NmpcWeights, env CostWeights or None -> the env's defaults) as NmpcWeights."""
-        if isinstance(weights, cls):
-            return weights
-        if weights is None:
-            try:
-                from formation_env.rewards import CostWeights
-            except ImportError:
-                return cls()
-            weights = CostWeights()
-        fields = {}
-        for name in ("q_F", "q_V", "q_R", "q_A", "q_N", "leader_error_mode"):
-            if hasattr(weights, name):
-                fields[name] = getattr(weights, name)
-        return cls(**fields)
 
-    def sqrt(self, name: str) -> np.ndarray:
-        return np.sqrt(np.atleast_1d(np.asarray(getattr(self, name), dtype=float)))
+def sqrt_weight(weights: CostWeights, name: str) -> np.ndarray:
+    """Element-wise square root of the diagonal weight ``name`` (least-squares residual scaling)."""
+    return np.sqrt(np.atleast_1d(np.asarray(getattr(weights, name), dtype=float)))
