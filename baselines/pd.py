@@ -9,7 +9,7 @@
   controller of Lee et al. (2010) towards the attitude whose body z is along ``a + g`` with zero yaw; the physical
   input is projected into U (eq. 4) by the env's ``input_to_action``.
 
-It needs no solver and costs tens of microseconds per call, which makes it the default fixed leader when training
+It is one numba-compiled function (a few microseconds per call), which makes it the default fixed leader when training
 followers, and the "pd" controller of comparisons.
 """
 
@@ -18,13 +18,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-from formation_env.actions import input_to_action
-from formation_env.dynamics import QuadrotorParams, rotation_matrix
+from formation_env.dynamics import QuadrotorParams, _rotation_row
 from formation_env.observations import ObservationLayout
-
-E3 = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -48,8 +46,66 @@ class PDGains:
     attitude_damping: float = 1.0
 
 
+@numba.njit(cache=True)
+def _pd_action(obs: np.ndarray, is_leader: bool, off: np.ndarray, gains: np.ndarray, phys: np.ndarray,
+               out: np.ndarray) -> None:
+    """The whole controller of the module docstring, compiled: observation -> normalised action in ``out``.
+
+    ``off``: field offsets [v, q, omega, then leader: v_hat_L, v_hat_preview | follower: w_v_L, visible_L, d_FL,
+    beta_FL, chi_hat_FL]. ``gains``: [k_p, k_v, a_max, speed limit, delta, k_R (3), k_w (3), J (3)].
+    ``phys``: [mass, gravity, hover thrust, thrust_max, a_l / 4, tau_z_max].
+    """
+    q = obs[off[1] : off[1] + 4].astype(np.float64)
+    q /= np.sqrt(np.sum(q * q))
+    rot = np.empty((3, 3))
+    _rotation_row(q, rot)
+    v = obs[off[0] : off[0] + 3].astype(np.float64)
+    omega = obs[off[2] : off[2] + 3].astype(np.float64)
+    a_ff = np.zeros(3)
+    if is_leader:
+        v_des = obs[off[3] : off[3] + 3].astype(np.float64)
+        a_ff = (obs[off[4] : off[4] + 3] - v_des) / gains[4]
+    else:
+        v_des = obs[off[3] : off[3] + 3].astype(np.float64)
+        if obs[off[4]] > 0.5:
+            chi = obs[off[5]] * obs[off[6] : off[6] + 3].astype(np.float64)
+            v_des += gains[0] * (rot @ chi - obs[off[7] : off[7] + 3])
+        speed = np.sqrt(np.sum(v_des * v_des))
+        if speed > gains[3]:
+            v_des *= gains[3] / speed
+    accel = gains[1] * (v_des - v) + a_ff
+    norm = np.sqrt(np.sum(accel * accel))
+    if norm > gains[2]:
+        accel *= gains[2] / norm
+    force = phys[0] * accel
+    force[2] += phys[0] * phys[1]
+    thrust = force[0] * rot[0, 2] + force[1] * rot[1, 2] + force[2] * rot[2, 2]
+    z_des = force / np.sqrt(np.sum(force * force))
+    y_des = np.array([0.0, z_des[2], -z_des[1]])  # z_des x (1, 0, 0): zero yaw
+    y_des /= np.sqrt(np.sum(y_des * y_des))
+    x_des = np.cross(y_des, z_des)
+    rot_des = np.empty((3, 3))
+    rot_des[:, 0], rot_des[:, 1], rot_des[:, 2] = x_des, y_des, z_des
+    err = rot_des.T @ rot - rot.T @ rot_des
+    e_R = 0.5 * np.array([err[2, 1], err[0, 2], err[1, 0]])  # vee map (Lee et al. 2010, eq. 10)
+    j_omega = gains[11:14] * omega
+    torque = -gains[5:8] * e_R - gains[8:11] * omega + np.cross(omega, j_omega)
+    # physical input -> normalised action (the inverse map of formation_env.actions), clipped into the box
+    hover, t_max, lever = phys[2], phys[3], phys[4]
+    a0 = thrust / hover - 1.0 if thrust <= hover else (thrust - hover) / (t_max - hover)
+    bound = max(thrust, 0.0) * lever
+    action = np.array([a0, torque[0] / bound if bound > 0 else 0.0, torque[1] / bound if bound > 0 else 0.0,
+                       torque[2] / phys[5]])
+    for i in range(4):
+        out[i] = min(max(action[i], -1.0), 1.0)
+
+
+_LEADER_FIELDS = ("v", "q", "omega", "v_hat_L", "v_hat_preview")
+_FOLLOWER_FIELDS = ("v", "q", "omega", "w_v_L", "visible_L", "d_FL", "beta_FL", "chi_hat_FL")
+
+
 class PDPolicy:
-    """Callable policy ``obs -> normalised action`` for one agent (see module docstring)."""
+    """Callable policy ``obs -> normalised float32 action`` for one agent (see module docstring)."""
 
     def __init__(self, role: str, layout: ObservationLayout, params: QuadrotorParams, delta: float,
                  gains: PDGains | None = None) -> None:
@@ -58,62 +114,30 @@ class PDPolicy:
         self.role = role
         self.layout = layout
         self.params = params
-        self.delta = delta
         self.gains = gains or PDGains()
-        self._slices = layout.slices
+        g = self.gains
         inertia = np.asarray(params.inertia)
-        wn, zeta = self.gains.attitude_bandwidth, self.gains.attitude_damping
-        self._k_R = inertia * wn**2
-        self._k_w = inertia * 2.0 * zeta * wn
-        self._inertia = inertia
+        names = _LEADER_FIELDS if role == "leader" else _FOLLOWER_FIELDS
+        self._offsets = np.array([layout.slices[n].start for n in names], dtype=np.int64)
+        self._gains = np.concatenate([
+            [g.k_p, g.k_v, g.a_max, g.speed_margin * params.v_max, delta],
+            inertia * g.attitude_bandwidth**2, inertia * 2.0 * g.attitude_damping * g.attitude_bandwidth, inertia,
+        ])
+        self._phys = np.array([params.mass, params.gravity, params.hover_thrust, params.thrust_max,
+                               params.tau_xy_max_per_newton, params.tau_z_max])
+        self._size = layout.size
         self.last_stats: dict[str, float] = {}
 
     def reset(self) -> None:
         self.last_stats = {}
 
-    def _field(self, obs: np.ndarray, name: str) -> np.ndarray:
-        return obs[self._slices[name]].astype(np.float64)
-
-    def desired_velocity(self, obs: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Commanded velocity and acceleration feed-forward (inertial) from the observation."""
-        g, p = self.gains, self.params
-        if self.role == "leader":
-            v_des = self._field(obs, "v_hat_L")
-            a_ff = (self._field(obs, "v_hat_preview")[0:3] - v_des) / self.delta
-            return v_des, a_ff
-        v_des = self._field(obs, "w_v_L")
-        if obs[self._slices["visible_L"]][0] > 0.5:
-            chi = self._field(obs, "d_FL") * self._field(obs, "beta_FL")
-            offset = rot @ chi - self._field(obs, "chi_hat_FL")
-            v_des = v_des + g.k_p * offset
-        speed = np.linalg.norm(v_des)
-        limit = g.speed_margin * p.v_max
-        if speed > limit:
-            v_des = v_des * (limit / speed)
-        return v_des, np.zeros(3)
-
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         start = time.perf_counter()
-        obs = np.asarray(obs)
-        q = self._field(obs, "q")
-        rot = rotation_matrix(q / np.linalg.norm(q))
-        v = self._field(obs, "v")
-        omega = self._field(obs, "omega")
-        v_des, a_ff = self.desired_velocity(obs, rot)
-        accel = self.gains.k_v * (v_des - v) + a_ff
-        norm = np.linalg.norm(accel)
-        if norm > self.gains.a_max:
-            accel *= self.gains.a_max / norm
-        force = self.params.mass * (accel + self.params.gravity * E3)
-        thrust = float(force @ rot[:, 2])
-        z_des = force / np.linalg.norm(force)
-        y_des = np.cross(z_des, np.array([1.0, 0.0, 0.0]))
-        y_des /= np.linalg.norm(y_des)
-        rot_des = np.column_stack([np.cross(y_des, z_des), y_des, z_des])
-        err = rot_des.T @ rot - rot.T @ rot_des
-        e_R = 0.5 * np.array([err[2, 1], err[0, 2], err[1, 0]])  # vee map (Lee et al. 2010, eq. 10)
-        torque = -self._k_R * e_R - self._k_w * omega + np.cross(omega, self._inertia * omega)
-        action = input_to_action(np.array([thrust, *torque]), self.params)
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape != (self._size,):
+            raise ValueError(f"PDPolicy({self.role}): observation must have shape ({self._size},), got {obs.shape}")
+        action = np.empty(4, dtype=np.float32)
+        _pd_action(obs, self.role == "leader", self._offsets, self._gains, self._phys, action)
         self.last_stats = {"solve_time": time.perf_counter() - start}
         return action
 
