@@ -51,7 +51,10 @@ class ControllerSpec:
     def label(self) -> str:
         if self.kind != "ppo":
             return self.kind
-        return "ppo" if self.path in (None, "shipped") else f"ppo:{Path(self.path).name}"
+        if self.path in (None, "shipped"):
+            return "ppo"
+        parts = Path(self.path).parts
+        return "ppo:" + "/".join(parts[-2:])  # e.g. ppo:my_run/best_policy.zip
 
     @classmethod
     def parse(cls, text: str) -> ControllerSpec:
@@ -263,11 +266,13 @@ def evaluate(
                 trajs.append(traj)
                 metrics.append(episode_metrics(traj, env, s))
             key = (spec.label, leader)
+            while key in all_trajs:  # the same controller named twice
+                key = (key[0] + "'", leader)
             all_trajs[key], all_metrics[key] = trajs, metrics
-            row = {"controller": spec.label, "leader": leader, **summarise(metrics)}
+            row = {"controller": key[0], "leader": leader, **summarise(metrics)}
             rows.append(row)
             if log is not None:
-                log(f"{spec.label:>12s} | leader {leader:4s} | reached {row['reached_pct']:5.1f} % | "
+                log(f"{key[0]:>12s} | leader {leader:4s} | reached {row['reached_pct']:5.1f} % | "
                     f"final RMS {row['final_rms_cm']:6.2f} cm | ttf {row['time_to_formation_s']:5.2f} s | "
                     f"compute {row['follower_compute_ms']:.3f} ms")
             env.close()

@@ -28,7 +28,7 @@ def test_evaluate_two_short_episodes_writes_table_and_plots(tmp_path, tiny_polic
     for name in ("table.md", "table.csv", "episodes.csv", "trajectories.png", "formation_error.png"):
         assert (out / name).exists() and (out / name).stat().st_size > 0, name
     labels = [r["controller"] for r in result.rows]
-    assert labels == ["pd", f"ppo:{tiny_policy.name}", "hover"]
+    assert labels == ["pd", f"ppo:{tiny_policy.parent.name}/{tiny_policy.name}", "hover"]
     md = (out / "table.md").read_text()
     assert "| controller | leader |" in md and "final RMS error [cm]" in md and "seeds 3..4" in md
     with (out / "table.csv").open() as fh:
@@ -69,7 +69,7 @@ def test_episode_metrics_definitions():
 def test_controller_parsing_and_errors(monkeypatch):
     specs = ev.parse_controllers("nmpc, ppo:runs/x ,pd,ppo")
     assert [(s.kind, s.path) for s in specs] == [("nmpc", None), ("ppo", "runs/x"), ("pd", None), ("ppo", None)]
-    assert [s.label for s in specs] == ["nmpc", "ppo:x", "pd", "ppo"]
+    assert [s.label for s in specs] == ["nmpc", "ppo:runs/x", "pd", "ppo"]
     with pytest.raises(ValueError, match="unknown controller"):
         ev.parse_controllers("lqr")
     with pytest.raises(ValueError, match="takes no path"):

@@ -116,6 +116,30 @@ def test_vecenv_seeding_is_reproducible_and_seed_method_works():
     assert not np.array_equal(rollout(SharedFollowerVecEnv("paper-2", n_envs=2, leader="pd", seed=6)), a)
 
 
+def test_subprocess_vecenv_matches_in_process():
+    from baselines.ppo.adapters import SubprocSharedFollowerVecEnv
+
+    local = SharedFollowerVecEnv("paper-2", n_envs=2, leader="pd", max_cycles=6, seed=4)
+    sub = SubprocSharedFollowerVecEnv("paper-2", n_envs=2, n_workers=2, leader="pd", max_cycles=6, seed=4)
+    try:
+        assert sub.num_envs == local.num_envs == 4
+        np.testing.assert_array_equal(sub.reset(), local.reset())
+        rng = np.random.default_rng(1)
+        for _ in range(6):
+            a = rng.uniform(-0.05, 0.05, (4, 4)).astype(np.float32)
+            o1, r1, d1, i1 = local.step(a)
+            o2, r2, d2, i2 = sub.step(a)
+            np.testing.assert_array_equal(o1, o2)
+            np.testing.assert_array_equal(r1, r2)
+            np.testing.assert_array_equal(d1, d2)
+        assert all(i["TimeLimit.truncated"] for i in i2)
+        np.testing.assert_array_equal(np.stack([i["terminal_observation"] for i in i1]),
+                                      np.stack([i["terminal_observation"] for i in i2]))
+        assert sub.timers["env_step"] > 0
+    finally:
+        sub.close()
+
+
 def test_vecenv_trains_with_sb3_under_nan_check():
     import torch
     from stable_baselines3 import PPO

@@ -20,6 +20,7 @@ evaluation (``baselines/evaluate.py``) never uses the shaped reward: it measures
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -155,6 +156,8 @@ class SharedFollowerVecEnv(VecEnv):
         self._leader_obs: list[np.ndarray | None] = [None] * n_envs
         self._actions: np.ndarray | None = None
         self._started = [False] * n_envs
+        self.timers = {"env_step": 0.0, "env_reset": 0.0, "leader": 0.0, "features": 0.0}
+        """Wall time [s] spent in the formation envs' ``step``/``reset``, the leader policy and the features."""
 
     # ------------------------------------------------------------------ VecEnv API
 
@@ -167,7 +170,9 @@ class SharedFollowerVecEnv(VecEnv):
         return None
 
     def _reset_formation(self, k: int) -> np.ndarray:
+        t0 = time.perf_counter()
         obs, _ = self.envs[k].reset(seed=self._formation_seed(k))
+        self.timers["env_reset"] += time.perf_counter() - t0
         self._started[k] = True
         _reset_policy(self.leaders[k])
         self._leader_obs[k] = obs["leader"]
@@ -200,16 +205,23 @@ class SharedFollowerVecEnv(VecEnv):
         rewards = np.empty(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict] = [{} for _ in range(self.num_envs)]
+        timers = self.timers
         for k, env in enumerate(self.envs):
             if not env.agents:
                 raise RuntimeError("step() before reset(); call reset() first")
+            t0 = time.perf_counter()
             act = {"leader": self.leaders[k](self._leader_obs[k])}
+            t1 = time.perf_counter()
             for j, f in enumerate(self.followers):
                 act[f] = actions[k, j]
             obs, rew, term, trunc, info = env.step(act)
+            t2 = time.perf_counter()
             terminated = bool(term["leader"])
             truncated = bool(trunc["leader"]) and not terminated
             feats = self.features(np.stack([obs[f] for f in self.followers]))
+            timers["leader"] += t1 - t0
+            timers["env_step"] += t2 - t1
+            timers["features"] += time.perf_counter() - t2
             sl = slice(k * m, (k + 1) * m)
             for j, f in enumerate(self.followers):
                 i = k * m + j
@@ -244,6 +256,130 @@ class SharedFollowerVecEnv(VecEnv):
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         return [getattr(self.envs[k], method_name)(*method_args, **method_kwargs) for k in self._formations(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+def _subproc_worker(remote, parent_remote, kwargs: dict) -> None:
+    parent_remote.close()
+    venv = SharedFollowerVecEnv(**kwargs)
+    try:
+        while True:
+            cmd, data = remote.recv()
+            if cmd == "step":
+                venv.step_async(data)
+                remote.send(venv.step_wait())
+            elif cmd == "reset":
+                if data is not None:
+                    venv.seed(data)
+                remote.send(venv.reset())
+            elif cmd == "get_attr":
+                remote.send(venv.get_attr(data))
+            elif cmd == "timers":
+                remote.send(dict(venv.timers))
+            elif cmd == "close":
+                venv.close()
+                remote.close()
+                break
+    except (KeyboardInterrupt, EOFError):  # the parent went away
+        pass
+
+
+class SubprocSharedFollowerVecEnv(VecEnv):
+    """``SharedFollowerVecEnv`` split over ``n_workers`` processes, ``n_envs / n_workers`` formations each.
+
+    Same slots, seeds, infos and truncation handling as the in-process version (worker w holds formations
+    ``w * n_envs / n_workers ...`` with the same seeds). Only pays when stepping the formations costs more than the
+    inter-process round trip; see the profile in ``baselines/ppo/shipped/README.md``.
+    """
+
+    def __init__(self, scenario: Any = "paper-2", n_envs: int = 2, n_workers: int = 2, seed: int | None = None,
+                 start_method: str | None = None, **kwargs: Any) -> None:
+        import multiprocessing as mp
+
+        if n_envs % n_workers:
+            raise ValueError(f"n_envs ({n_envs}) must be a multiple of n_workers ({n_workers})")
+        ctx = mp.get_context(start_method or ("forkserver" if "forkserver" in mp.get_all_start_methods()
+                                              else "spawn"))
+        self.n_workers = n_workers
+        self.per_worker = n_envs // n_workers
+        self.remotes, self.processes = [], []
+        for w in range(n_workers):
+            local, remote = ctx.Pipe()
+            wseed = None if seed is None else seed + w * self.per_worker
+            proc = ctx.Process(target=_subproc_worker, daemon=True,
+                               args=(remote, local, dict(scenario=scenario, n_envs=self.per_worker, seed=wseed,
+                                                         **kwargs)))
+            proc.start()
+            remote.close()
+            self.remotes.append(local)
+            self.processes.append(proc)
+        self.remotes[0].send(("get_attr", "n_followers"))
+        self.n_followers = self.remotes[0].recv()[0]
+        probe = SharedFollowerVecEnv(scenario, n_envs=1, leader="hover", features=kwargs.get("features", "relative"),
+                                     max_cycles=kwargs.get("max_cycles"), env_options=kwargs.get("env_options"))
+        self.render_mode = None
+        super().__init__(n_envs * self.n_followers, probe.observation_space, probe.action_space)
+        probe.close()
+        self._slots = self.per_worker * self.n_followers
+        self._closed = False
+
+    def reset(self) -> np.ndarray:
+        for w, remote in enumerate(self.remotes):
+            seed = self._seeds[w * self._slots]
+            remote.send(("reset", None if seed is None else int(seed)))
+        self._seeds = [None] * self.num_envs
+        return np.concatenate([remote.recv() for remote in self.remotes])
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        m = self.n_followers
+        self._seeds = [seed + i // m for i in range(self.num_envs)]
+        return self._seeds
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions)
+        for w, remote in enumerate(self.remotes):
+            remote.send(("step", actions[w * self._slots : (w + 1) * self._slots]))
+
+    def step_wait(self):
+        results = [remote.recv() for remote in self.remotes]
+        obs, rews, dones, infos = zip(*results)
+        return np.concatenate(obs), np.concatenate(rews), np.concatenate(dones), [i for part in infos for i in part]
+
+    @property
+    def timers(self) -> dict[str, float]:
+        """Summed over the workers (wall time inside the workers, overlapping in time)."""
+        total: dict[str, float] = {}
+        for remote in self.remotes:
+            remote.send(("timers", None))
+            for k, v in remote.recv().items():
+                total[k] = total.get(k, 0.0) + v
+        return total
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        for remote in self.remotes:
+            remote.send(("close", None))
+        for proc in self.processes:
+            proc.join(timeout=5)
+        self._closed = True
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if attr_name == "render_mode":
+            return [None for _ in self._get_indices(indices)]
+        self.remotes[0].send(("get_attr", attr_name))
+        value = self.remotes[0].recv()[0]
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError("set_attr is not supported by SubprocSharedFollowerVecEnv")
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        raise NotImplementedError("env_method is not supported by SubprocSharedFollowerVecEnv")
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]

@@ -23,6 +23,8 @@ _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not 
               help="Fixed leader policy during training.")
 @click.option("--n-envs", type=int, default=_DEFAULTS["n_envs"], show_default=True,
               help="Formations stepped side by side in this process (each gives M follower slots).")
+@click.option("--n-workers", type=int, default=1, show_default=True,
+              help="Processes the formations are split over (SubprocSharedFollowerVecEnv); 1 = in-process.")
 @click.option("--features", type=click.Choice(["relative", "raw"]), default="relative", show_default=True)
 @click.option("--normalize-obs/--no-normalize-obs", default=False, show_default=True,
               help="VecNormalize on the observations (statistics saved inside the policy).")
@@ -30,19 +32,28 @@ _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not 
               help="Behaviour-cloning warm start from the PD baseline on this many follower samples (0 = off).")
 @click.option("--log-std-init", type=float, default=_DEFAULTS["log_std_init"], show_default=True)
 @click.option("--learning-rate", type=float, default=_DEFAULTS["learning_rate"], show_default=True)
+@click.option("--lr-final-fraction", type=float, default=_DEFAULTS["lr_final_fraction"], show_default=True,
+              help="The learning rate decays linearly to this fraction of --learning-rate (1 = constant).")
+@click.option("--target-kl", type=float, default=_DEFAULTS["target_kl"], show_default=True,
+              help="SB3 early stop of a rollout's epochs (0 = off).")
+@click.option("--crash-penalty", type=float, default=_DEFAULTS["crash_penalty"], show_default=True,
+              help="Training-reward cost of a termination (flip, collision).")
 @click.option("--max-cycles", type=int, default=None, help="Training episode length (default: the scenario's).")
 @click.option("--checkpoint-every", type=int, default=_DEFAULTS["checkpoint_every"], show_default=True)
 @click.option("--eval-every", type=int, default=_DEFAULTS["eval_every"], show_default=True)
 @click.option("--eval-episodes", type=int, default=_DEFAULTS["eval_episodes"], show_default=True)
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar.")
-def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, features, normalize_obs, bc_samples,
-                  log_std_init, learning_rate, max_cycles, checkpoint_every, eval_every, eval_episodes, progress):
+def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_workers, features, normalize_obs,
+                  bc_samples, log_std_init, learning_rate, lr_final_fraction, target_kl, crash_penalty, max_cycles,
+                  checkpoint_every, eval_every, eval_episodes, progress):
     """Train a parameter-shared PPO follower policy (TensorBoard logs, checkpoints, --resume)."""
     from baselines.ppo.train import train
 
     cfg = TrainConfig(scenario=scenario, timesteps=timesteps, seed=seed, leader=leader, n_envs=n_envs,
+                      n_workers=n_workers,
                       features=features, normalize_obs=normalize_obs, bc_samples=bc_samples,
-                      log_std_init=log_std_init, learning_rate=learning_rate, max_cycles=max_cycles,
+                      log_std_init=log_std_init, learning_rate=learning_rate, lr_final_fraction=lr_final_fraction,
+                      target_kl=target_kl or None, crash_penalty=crash_penalty, max_cycles=max_cycles,
                       checkpoint_every=checkpoint_every, eval_every=eval_every, eval_episodes=eval_episodes)
     try:
         path = train(cfg, out, resume=resume, progress_bar=progress, log=click.echo)

@@ -26,6 +26,7 @@ cannot feed the network huge inputs.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -36,22 +37,53 @@ CLIP = 10.0
 POS_SCALE, VEL_SCALE, RATE_SCALE, AGE_SCALE = 0.25, 0.1, 1.0, 10.0
 
 
-def _rotation(q: np.ndarray) -> np.ndarray:
-    """R(q) body -> inertial for quaternions (n, 4) stored (x, y, z, w); returns (n, 3, 3)."""
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    n = np.sum(q * q, axis=1)
-    s = np.where(n > 0, 2.0 / np.where(n > 0, n, 1.0), 0.0)
-    r = np.empty((q.shape[0], 3, 3))
-    r[:, 0, 0] = 1 - s * (y * y + z * z)
-    r[:, 0, 1] = s * (x * y - z * w)
-    r[:, 0, 2] = s * (x * z + y * w)
-    r[:, 1, 0] = s * (x * y + z * w)
-    r[:, 1, 1] = 1 - s * (x * x + z * z)
-    r[:, 1, 2] = s * (y * z - x * w)
-    r[:, 2, 0] = s * (x * z - y * w)
-    r[:, 2, 1] = s * (y * z + x * w)
-    r[:, 2, 2] = 1 - s * (x * x + y * y)
-    return r
+_FIELDS = ("v", "q", "omega", "chi_hat_FL", "d_FL", "beta_FL", "visible_L", "w_v_L", "w_v_hat_L", "message_age")
+RELATIVE_SIZE = 27
+
+
+@numba.njit(cache=True)
+def _relative_rows(obs: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:
+    """The ``relative`` features of each row of ``obs`` into ``out`` (n, 27); ``idx`` = start of each _FIELDS."""
+    iv, iq, iw, ich, id_, ib, ivis, ivl, ivr, iage = idx
+    for n in range(obs.shape[0]):
+        o = obs[n]
+        qx, qy, qz, qw = o[iq], o[iq + 1], o[iq + 2], o[iq + 3]
+        if qw < 0.0:
+            qx, qy, qz, qw = -qx, -qy, -qz, -qw
+        nq = qx * qx + qy * qy + qz * qz + qw * qw
+        s = 2.0 / nq if nq > 0.0 else 0.0
+        d = o[id_]
+        c0, c1, c2 = d * o[ib], d * o[ib + 1], d * o[ib + 2]  # chi_FL, body frame
+        # R chi (R body -> inertial)
+        r0 = (1 - s * (qy * qy + qz * qz)) * c0 + s * (qx * qy - qz * qw) * c1 + s * (qx * qz + qy * qw) * c2
+        r1 = s * (qx * qy + qz * qw) * c0 + (1 - s * (qx * qx + qz * qz)) * c1 + s * (qy * qz - qx * qw) * c2
+        r2 = s * (qx * qz - qy * qw) * c0 + s * (qy * qz + qx * qw) * c1 + (1 - s * (qx * qx + qy * qy)) * c2
+        h0, h1, h2 = o[ich], o[ich + 1], o[ich + 2]
+        row = out[n]
+        row[0] = (h0 - r0) / POS_SCALE
+        row[1] = (h1 - r1) / POS_SCALE
+        row[2] = (h2 - r2) / POS_SCALE
+        row[3] = (h0 - c0) / POS_SCALE
+        row[4] = (h1 - c1) / POS_SCALE
+        row[5] = (h2 - c2) / POS_SCALE
+        for a in range(3):
+            v = o[iv + a]
+            row[6 + a] = (v - o[ivl + a]) / VEL_SCALE
+            row[9 + a] = (v - o[ivr + a]) / VEL_SCALE
+            row[12 + a] = v / VEL_SCALE
+            row[15 + a] = o[ivr + a] / VEL_SCALE
+            row[22 + a] = o[iw + a] / RATE_SCALE
+        row[18], row[19], row[20], row[21] = qx, qy, qz, qw
+        row[25] = o[ivis]
+        row[26] = o[iage] / AGE_SCALE
+        for a in range(RELATIVE_SIZE):
+            x = row[a]
+            if x > CLIP:
+                row[a] = CLIP
+            elif x < -CLIP:
+                row[a] = -CLIP
+            elif not np.isfinite(x):
+                row[a] = 0.0
 
 
 class FollowerFeatures:
@@ -67,9 +99,12 @@ class FollowerFeatures:
             raise ValueError(f"unknown feature set {kind!r}; valid: {list(FEATURE_SETS)}")
         self.kind = kind
         self.layout = layout
-        s = layout.slices
-        self._s = s
-        self.size = layout.size if kind == "raw" else 27
+        slices = layout.slices
+        missing = [f for f in _FIELDS if f not in slices]
+        if missing:
+            raise ValueError(f"follower layout lacks the field(s) {missing}")
+        self._idx = np.array([slices[f].start for f in _FIELDS], dtype=np.int64)
+        self.size = layout.size if kind == "raw" else RELATIVE_SIZE
         self.space = spaces.Box(-CLIP, CLIP, (self.size,), np.float32)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -78,35 +113,9 @@ class FollowerFeatures:
         rows = obs.reshape(1, -1) if single else obs
         if rows.shape[1] != self.layout.size:
             raise ValueError(f"follower observation must have {self.layout.size} entries, got {rows.shape[1]}")
-        out = rows.astype(np.float32) if self.kind == "raw" else self._relative(rows.astype(np.float64))
-        np.clip(out, -CLIP, CLIP, out=out)
+        if self.kind == "raw":
+            out = np.clip(rows.astype(np.float32), -CLIP, CLIP)
+        else:
+            out = np.empty((rows.shape[0], RELATIVE_SIZE), dtype=np.float32)
+            _relative_rows(np.ascontiguousarray(rows, dtype=np.float64), self._idx, out)
         return out[0] if single else out
-
-    def _relative(self, o: np.ndarray) -> np.ndarray:
-        s = self._s
-        q = o[:, s["q"]].copy()
-        q[q[:, 3] < 0] *= -1.0
-        rot = _rotation(q)
-        chi = o[:, s["d_FL"]] * o[:, s["beta_FL"]]
-        chi_hat = o[:, s["chi_hat_FL"]]
-        e_body = chi_hat - chi
-        e_in = chi_hat - np.einsum("nij,nj->ni", rot, chi)
-        v = o[:, s["v"]]
-        v_leader = o[:, s["w_v_L"]]
-        v_ref = o[:, s["w_v_hat_L"]]
-        out = np.concatenate(
-            [
-                e_in / POS_SCALE,
-                e_body / POS_SCALE,
-                (v - v_leader) / VEL_SCALE,
-                (v - v_ref) / VEL_SCALE,
-                v / VEL_SCALE,
-                v_ref / VEL_SCALE,
-                q,
-                o[:, s["omega"]] / RATE_SCALE,
-                o[:, s["visible_L"]],
-                o[:, s["message_age"]] / AGE_SCALE,
-            ],
-            axis=1,
-        )
-        return out.astype(np.float32)

@@ -8,7 +8,7 @@ The run folder holds::
     checkpoints/ppo_<steps>.zip periodic checkpoints (also written when the run is interrupted: Ctrl-C / SIGTERM)
     tb/                         TensorBoard logs (rollout/*, train/*, eval/formation_rms_cm, eval/reached_pct ...)
     eval.csv, train.csv         the evaluation callback's and the rollouts' figures against timesteps
-    best_policy.zip             the policy with the best evaluation so far
+    best_policy.zip             the policy with the lowest evaluation mean formation error so far (seeds 10000+)
     policy.zip                  the final policy
     training_curve.png          training return and evaluation formation error against timesteps
     profile.json                wall time split (env stepping vs. the rest), from the adapter's timers
@@ -34,7 +34,12 @@ from typing import Any
 
 import numpy as np
 
-from baselines.ppo.adapters import SharedFollowerVecEnv, TrainReward, make_fixed_policies
+from baselines.ppo.adapters import (
+    SharedFollowerVecEnv,
+    SubprocSharedFollowerVecEnv,
+    TrainReward,
+    make_fixed_policies,
+)
 from baselines.ppo.features import FollowerFeatures
 from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, save_policy
 
@@ -51,12 +56,16 @@ class TrainConfig:
         seed: seed of the formations, the policy initialisation and the evaluation episodes.
         leader: fixed leader during training: ``pd`` (default, cheap) or ``nmpc``.
         n_envs: formations stepped side by side (each contributes M follower slots to the VecEnv).
+        n_workers: processes the formations are split over (1 = in this process; see the profile).
         features: follower feature set (``relative`` or ``raw``).
         normalize_obs: wrap the VecEnv in SB3's ``VecNormalize`` (observations only); the statistics are saved
             inside the policy file.
         max_cycles: training episode length (None = the scenario's 800 steps).
         env_clip, alive_bonus, formation_l1, crash_penalty: the ``TrainReward``.
-        n_steps ... activation: PPO hyper-parameters (``n_steps`` per slot and rollout).
+        n_steps ... activation: PPO hyper-parameters (``n_steps`` per slot and rollout). The learning rate decays
+            linearly from ``learning_rate`` to ``lr_final_fraction * learning_rate``; ``target_kl`` stops a
+            rollout's epochs early (SB3). Without both, the policy collapsed after ~2.4M steps (approx. KL 0.05-0.15
+            once the action std had shrunk to 0.025).
         bc_samples: follower samples of the behaviour-cloning warm start (0 = PPO from scratch).
         bc_epochs, bc_noise: BC epochs, std of the perturbation added to the PD actions while collecting.
         checkpoint_every, eval_every: in timesteps; eval_episodes: episodes per evaluation (PD leader unless
@@ -69,17 +78,20 @@ class TrainConfig:
     seed: int = 0
     leader: str = "pd"
     n_envs: int = 2
+    n_workers: int = 1
     features: str = "relative"
     normalize_obs: bool = False
     max_cycles: int | None = None
     env_clip: float = 1.0
     alive_bonus: float = 1.0
     formation_l1: float = 1.0
-    crash_penalty: float = 0.0
+    crash_penalty: float = 50.0
     n_steps: int = 1024
     batch_size: int = 512
     n_epochs: int = 10
     learning_rate: float = 3e-4
+    lr_final_fraction: float = 0.1
+    target_kl: float | None = 0.02
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
@@ -94,7 +106,7 @@ class TrainConfig:
     bc_noise: float = 0.05
     checkpoint_every: int = 200_000
     eval_every: int = 200_000
-    eval_episodes: int = 4
+    eval_episodes: int = 8
     threads: int = 1
 
     def reward(self) -> TrainReward:
@@ -113,6 +125,16 @@ class TrainConfig:
 # ---------------------------------------------------------------------------------------------- helpers
 
 
+class LinearLR:
+    """Learning rate ``start -> end`` linear in SB3's ``progress_remaining`` (1 -> 0); picklable."""
+
+    def __init__(self, start: float, end: float) -> None:
+        self.start, self.end = float(start), float(end)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.end + (self.start - self.end) * progress_remaining
+
+
 def latest_checkpoint(out: str | Path) -> Path | None:
     """The newest ``checkpoints/ppo_<steps>.zip`` of a run folder, or None."""
     folder = Path(out) / "checkpoints"
@@ -122,26 +144,34 @@ def latest_checkpoint(out: str | Path) -> Path | None:
     return max(found)[1] if found else None
 
 
-class TimedVecEnv(SharedFollowerVecEnv):
-    """``SharedFollowerVecEnv`` that accumulates the wall time spent in ``step_wait`` / ``reset`` (the env side)."""
+def _timed(venv: Any) -> Any:
+    """Wrap a VecEnv so that the wall time of its ``step_wait`` / ``reset`` (the env side) is accumulated."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.env_time = 0.0
-        self.env_steps = 0
+    class TimedVecEnv(VecEnvWrapper):
+        def __init__(self, inner: Any) -> None:
+            super().__init__(inner)
+            self.env_time = 0.0
+            self.env_steps = 0
 
-    def step_wait(self):
-        start = time.perf_counter()
-        out = super().step_wait()
-        self.env_time += time.perf_counter() - start
-        self.env_steps += 1
-        return out
+        @property
+        def timers(self) -> dict[str, float]:
+            return dict(self.venv.timers)
 
-    def reset(self):
-        start = time.perf_counter()
-        out = super().reset()
-        self.env_time += time.perf_counter() - start
-        return out
+        def step_wait(self):
+            start = time.perf_counter()
+            out = self.venv.step_wait()
+            self.env_time += time.perf_counter() - start
+            self.env_steps += 1
+            return out
+
+        def reset(self):
+            start = time.perf_counter()
+            out = self.venv.reset()
+            self.env_time += time.perf_counter() - start
+            return out
+
+    return TimedVecEnv(venv)
 
 
 def _meta(cfg: TrainConfig, num_timesteps: int) -> dict:
@@ -159,8 +189,13 @@ def _obs_rms(venv: Any) -> Any:
 def _make_venv(cfg: TrainConfig, seed: int):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    raw = TimedVecEnv(cfg.scenario, n_envs=cfg.n_envs, leader=cfg.leader, features=cfg.features,
-                      reward=cfg.reward(), max_cycles=cfg.max_cycles, seed=seed)
+    kwargs = dict(n_envs=cfg.n_envs, leader=cfg.leader, features=cfg.features, reward=cfg.reward(),
+                  max_cycles=cfg.max_cycles, seed=seed)
+    if cfg.n_workers > 1:
+        inner = SubprocSharedFollowerVecEnv(cfg.scenario, n_workers=cfg.n_workers, **kwargs)
+    else:
+        inner = SharedFollowerVecEnv(cfg.scenario, **kwargs)
+    raw = _timed(inner)
     venv = VecMonitor(raw)
     if cfg.normalize_obs:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=cfg.gamma)
@@ -192,7 +227,7 @@ def evaluation_policies(model: Any, env: Any, cfg: TrainConfig, obs_rms: Any, le
 # ---------------------------------------------------------------------------------------------- callbacks
 
 
-def _callbacks(cfg: TrainConfig, out: Path, raw_env: TimedVecEnv):
+def _callbacks(cfg: TrainConfig, out: Path):
     from stable_baselines3.common.callbacks import BaseCallback
 
     import formation_env
@@ -246,8 +281,8 @@ def _callbacks(cfg: TrainConfig, out: Path, raw_env: TimedVecEnv):
                 traj = run_episode(self.eval_env, policies, seed=10_000 + cfg.seed + i)
                 metrics.append(episode_metrics(traj, self.eval_env, 10_000 + cfg.seed + i))
             s = summarise(metrics)
-            # score: final RMS with a crash counted as 1 m; lower is better
-            score = float(np.mean([1.0 if m.crashed else m.final_rms for m in metrics]))
+            # score: mean formation error over the episode (approach and steady state), a crash counted as 1 m
+            score = float(np.mean([1.0 if m.crashed else m.mean_error for m in metrics]))
             for key in ("final_rms_cm", "reached_pct", "time_to_formation_s", "crashes", "speed_violation_pct",
                         "connected_pct"):
                 value = s[key]
@@ -422,12 +457,13 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
     else:
         venv, raw = _make_venv(cfg, seed=cfg.seed)
         model = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
-                    learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+                    learning_rate=LinearLR(cfg.learning_rate, cfg.learning_rate * cfg.lr_final_fraction),
+                    target_kl=cfg.target_kl, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                     clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef,
                     max_grad_norm=cfg.max_grad_norm, policy_kwargs=_policy_kwargs(cfg), seed=cfg.seed,
                     device="cpu", verbose=verbose, tensorboard_log=str(out / "tb"))
         bc_stats = behaviour_clone(model, venv, cfg, cfg.seed + 50_000, log=log) if cfg.bc_samples > 0 else {}
-    callback = [_callbacks(cfg, out, raw), *(callbacks or [])]
+    callback = [_callbacks(cfg, out), *(callbacks or [])]
     remaining = cfg.timesteps - model.num_timesteps
     interrupted = False
 
@@ -448,7 +484,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
     learn_s = time.time() - learn_start
-    profile = {"learn_wall_s": learn_s, "env_wall_s": raw.env_time, "env_share": raw.env_time / max(learn_s, 1e-9),
+    share = {f"{k}_share": v / max(learn_s, 1e-9) for k, v in raw.timers.items()}
+    if cfg.n_workers > 1:
+        share = {k: v / cfg.n_workers for k, v in share.items()}  # workers run side by side
+    profile = {"learn_wall_s": learn_s, "adapter_wall_s": raw.env_time,
+               "adapter_share": raw.env_time / max(learn_s, 1e-9),
+               "env_share": (raw.timers["env_step"] + raw.timers["env_reset"]) / max(learn_s, 1e-9), **share,
                "vec_steps": raw.env_steps, "timesteps": int(model.num_timesteps),
                "total_wall_s": time.time() - start_wall, **bc_stats}
     (out / "profile.json").write_text(json.dumps(profile, indent=1))
@@ -462,12 +503,13 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
     except Exception as exc:  # plotting is optional (matplotlib)
         log(f"training curve not plotted: {exc}")
     venv.close()
-    log(f"saved {final} ({model.num_timesteps} steps, {learn_s:.0f} s learning, env share "
-        f"{100 * profile['env_share']:.1f} %)")
+    log(f"saved {final} ({model.num_timesteps} steps, {learn_s:.0f} s learning; wall share: env "
+        f"{100 * profile['env_share']:.1f} %, leader {100 * profile['leader_share']:.1f} %, features "
+        f"{100 * profile['features_share']:.1f} %, whole adapter {100 * profile['adapter_share']:.1f} %)")
     return final
 
 
-def plot_training_curve(out: str | Path, path: str | Path | None = None) -> Path:
+def plot_training_curve(out: str | Path, path: str | Path | None = None, title: str | None = None) -> Path:
     """``training_curve.png``: training episode return, and evaluation formation error / reached share."""
     import matplotlib
 
@@ -499,7 +541,7 @@ def plot_training_curve(out: str | Path, path: str | Path | None = None) -> Path
     ax2.set_xlabel("timesteps (follower slots)")
     ax2.set_ylabel("evaluation (deterministic)")
     ax2.grid(alpha=0.3, which="both")
-    fig.suptitle(f"PPO training: {out.name}")
+    fig.suptitle(title or f"PPO training: {out.name}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
