@@ -57,6 +57,26 @@ def _input_to_action_rows(u: np.ndarray, limits: np.ndarray, out: np.ndarray) ->
         out[i, 3] = u[i, 3] / tz_max
 
 
+@numba.njit(cache=True)
+def clip_actions(rows: np.ndarray, clipped: np.ndarray) -> int:
+    """Clip ``rows`` (n, 4) into the box in place and flag clipped rows; returns the first row holding NaN/inf
+    (rows are then left unchanged), or -1."""
+    for i in range(rows.shape[0]):
+        for j in range(rows.shape[1]):
+            if not np.isfinite(rows[i, j]):
+                return i
+    for i in range(rows.shape[0]):
+        clipped[i] = False
+        for j in range(rows.shape[1]):
+            if rows[i, j] > 1.0:
+                rows[i, j] = 1.0
+                clipped[i] = True
+            elif rows[i, j] < -1.0:
+                rows[i, j] = -1.0
+                clipped[i] = True
+    return -1
+
+
 def _limit_rows(params: QuadrotorParams | np.ndarray, n_rows: int) -> np.ndarray:
     limits = pack_limits(params) if isinstance(params, QuadrotorParams) else np.asarray(params, dtype=np.float64)
     return np.ascontiguousarray(np.broadcast_to(limits.reshape(-1, LIMIT_DIM), (n_rows, LIMIT_DIM)))

@@ -213,25 +213,24 @@ class FormationParallelEnv(ParallelEnv):
         ch = self._channel
         leader_obs, follower_obs = self._obs.build(states, window, d_F, beta_F, d_L, beta_L, visible, ch.received,
                                                    ch.age)
-        n = m + 1
-        cost, form, vel, att, speed = (np.empty(n) for _ in range(5))
+        per_agent = np.empty((7, m + 1))  # cost, formation, velocity, attitude error, speed, violation, age
+        cost, form, vel, att, speed, violation, ages = per_agent
         stage_costs(states, u, self._u_hover, self._u_scale, self._v_max, window[0], self._chi_hat_FL,
                     chi_LF, chi_FL, visible, self._weights, cost, form, vel, att, speed)
+        np.maximum(speed - self._v_max, 0.0, out=violation)
+        ages[0], ages[1:] = 0.0, ch.age
         if not reason and self.config.terminate_on_disconnect and not visible.all():
             reason = DISCONNECTED
         agents = self.possible_agents
         observations = {LEADER: leader_obs, **dict(zip(agents[1:], follower_obs))}
         rewards = dict(zip(agents, (-cost).tolist()))
         connected = [bool(visible.all()), *visible.tolist()]
-        ages = [0.0, *ch.age.tolist()]
-        violation = np.maximum(speed - self._v_max, 0.0).tolist()
         infos = {
             a: {
                 "formation_error": f, "velocity_error": v, "attitude_error": e, "connected": c, "speed": s,
                 "speed_violation": sv, "action_clipped": cl, "message_age": age, "termination_reason": reason,
             }
-            for a, f, v, e, c, s, sv, cl, age in zip(agents, form.tolist(), vel.tolist(), att.tolist(), connected,
-                                                      speed.tolist(), violation, clipped.tolist(), ages)
+            for a, (_, f, v, e, s, sv, age), c, cl in zip(agents, per_agent.T.tolist(), connected, clipped.tolist())
         }
         return observations, rewards, infos, reason
 
@@ -253,12 +252,12 @@ class FormationParallelEnv(ParallelEnv):
             if a.dtype.kind not in "fiu":
                 raise ValueError(f"action of {agent!r} must be real numbers, got dtype {a.dtype}")
             rows[i] = a
-        if not np.isfinite(rows).all():
-            bad = [agent for agent, r in zip(self.agents, rows) if not np.isfinite(r).all()]
-            raise ValueError(f"action of {bad[0]!r} is not finite: {actions[bad[0]]!r}")
-        clipped_rows = np.clip(rows, -1.0, 1.0)
-        clipped = (clipped_rows != rows).any(axis=1)
-        return clipped_rows, clipped
+        clipped = np.empty(len(rows), dtype=np.bool_)
+        bad = act.clip_actions(rows, clipped)
+        if bad >= 0:
+            agent = self.agents[bad]
+            raise ValueError(f"action of {agent!r} is not finite: {actions[agent]!r}")
+        return rows, clipped
 
     def _validated_initial_states(self, initial_states: Any) -> np.ndarray:
         states = np.array(initial_states, dtype=np.float64)

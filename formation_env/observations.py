@@ -38,6 +38,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -133,9 +134,7 @@ class ObservationBuilder:
         self.include_position = include_position
         self.leader = leader_layout(n_followers, horizon)
         self.follower = follower_layout(include_position)
-        self._own_start = 3 if include_position else 0
-        self._chi_hat_FL = chi_hat_FL.astype(np.float32)
-        self._head = 16 + 3 * horizon  # leader: own state + v_hat_L + preview
+        self._chi_hat_FL = np.ascontiguousarray(chi_hat_FL, dtype=np.float64)
         assert MESSAGE_DIM == 16
 
     def build(
@@ -160,24 +159,40 @@ class ObservationBuilder:
             visible: (M,) bool, d <= r.
             received: (M, 16) last received broadcast per follower; age: (M,) its age in steps.
         """
-        m = self.n_followers
         leader = np.empty(self.leader.size, dtype=np.float32)
-        leader[0:13] = states[0]
-        leader[13 : self._head] = v_hat_window.ravel()
-        blocks = leader[self._head :].reshape(m, 8)
-        blocks[:, 0] = d_L
-        blocks[:, 1:4] = beta_L
-        blocks[:, 4] = visible
-        blocks[:, 5:8] = -self._chi_hat_FL
-        followers = np.empty((m, self.follower.size), dtype=np.float32)
-        o = self._own_start
-        if self.include_position:
-            followers[:, 0:3] = states[1:, 0:3]
-        followers[:, o : o + 10] = states[1:, 3:13]
-        followers[:, o + 10 : o + 13] = self._chi_hat_FL
-        followers[:, o + 13] = d_F
-        followers[:, o + 14 : o + 17] = beta_F
-        followers[:, o + 17] = visible
-        followers[:, o + 18 : o + 34] = received
-        followers[:, o + 34] = age
+        followers = np.empty((self.n_followers, self.follower.size), dtype=np.float32)
+        _fill_observations(states, v_hat_window, self._chi_hat_FL, d_F, beta_F, d_L, beta_L, visible, received, age,
+                           self.include_position, leader, followers)
         return leader, followers
+
+
+@numba.njit(cache=True)
+def _fill_observations(states, window, chi_hat_FL, d_F, beta_F, d_L, beta_L, visible, received, age,
+                       include_position, leader, followers):  # pragma: no cover - compiled
+    """Write the layouts of ``leader_layout`` / ``follower_layout`` (module docstring) in one compiled pass."""
+    for j in range(13):
+        leader[j] = states[0, j]
+    for r in range(window.shape[0]):  # v_hat_L (row 0) then the preview k+1 .. k+N
+        for c in range(3):
+            leader[13 + 3 * r + c] = window[r, c]
+    head = 13 + 3 * window.shape[0]
+    own = 3 if include_position else 0
+    for i in range(followers.shape[0]):
+        b = head + LEADER_PER_FOLLOWER * i
+        leader[b] = d_L[i]
+        leader[b + 4] = visible[i]
+        f = followers[i]
+        for c in range(3):
+            leader[b + 1 + c] = beta_L[i, c]
+            leader[b + 5 + c] = -chi_hat_FL[i, c]
+            if include_position:
+                f[c] = states[i + 1, c]
+            f[own + 10 + c] = chi_hat_FL[i, c]
+            f[own + 14 + c] = beta_F[i, c]
+        for j in range(10):
+            f[own + j] = states[i + 1, 3 + j]
+        f[own + 13] = d_F[i]
+        f[own + 17] = visible[i]
+        for j in range(16):
+            f[own + 18 + j] = received[i, j]
+        f[own + 34] = age[i]
