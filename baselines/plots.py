@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from baselines.rollout import FORMATION_THRESHOLD, Trajectory
 
 
@@ -106,9 +104,3 @@ def _save(fig, path: str | Path) -> Path:
     plt.close(fig)
     return path
 
-
-def mean_spread(values: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, min and max over episodes of equally long series (shorter ones padded with their last value)."""
-    n = max(len(v) for v in values)
-    padded = np.array([np.concatenate([v, np.full(n - len(v), v[-1])]) for v in values])
-    return padded.mean(axis=0), padded.min(axis=0), padded.max(axis=0)

@@ -47,7 +47,7 @@ from pettingzoo import ParallelEnv
 
 from formation_env import actions as act
 from formation_env import dynamics, sensing
-from formation_env.communication import BroadcastChannel
+from formation_env.communication import BroadcastChannel, broadcast_message
 from formation_env.config import EnvConfig
 from formation_env.observations import ObservationBuilder, ObservationLayout
 from formation_env.rewards import input_scale, stage_costs
@@ -162,7 +162,7 @@ class FormationParallelEnv(ParallelEnv):
             states = self.scenario.sample_initial_states(self._rng)
         self._states = states
         self._k = 0
-        self._channel.reset(np.concatenate([states[0], self._v_hat_table[0]]))
+        self._channel.reset(broadcast_message(states[0], self._v_hat_table[0]))
         self.agents = self.possible_agents[:]
         if self._renderer is not None:
             self._renderer.reset()
@@ -185,7 +185,7 @@ class FormationParallelEnv(ParallelEnv):
                              new_states)
         self._states = new_states
         self._k += 1
-        self._channel.transmit(np.concatenate([new_states[0], self._v_hat_table[self._k]]), self._rng)
+        self._channel.transmit(broadcast_message(new_states[0], self._v_hat_table[self._k]), self._rng)  # eq. 8
         observations, rewards, infos, reason = self._observe(u, clipped)
         terminated = bool(reason)
         truncated = (not terminated) and self._k >= self.max_cycles
