@@ -5,7 +5,7 @@ import pickle
 import numpy as np
 import pytest
 from _util import same
-from pettingzoo.test import api_test, parallel_api_test, render_test
+from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test
 
 import formation_env
 from baselines.pd import make_pd_policies
@@ -19,6 +19,10 @@ def test_parallel_api(scenario):
 
 def test_aec_api():
     api_test(formation_env.env("paper-2", max_cycles=60), num_cycles=100)
+
+
+def test_pettingzoo_max_cycles():
+    max_cycles_test(formation_env)  # parallel_env(max_cycles=) and env(max_cycles=) end exactly at max_cycles
 
 
 def test_render_rgb_array_and_aec_render_test():
