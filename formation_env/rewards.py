@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass
 import numba
 import numpy as np
 
-from formation_env.dynamics import QuadrotorParams
+from formation_env.dynamics import QuadrotorParams, _rotation_row
 
 LEADER_ERROR_MODES = ("sum", "sum_of_squares")
 
@@ -151,11 +151,12 @@ def stage_costs(
     speed_weight = weights[12]
     sum_mode = weights[13] == 0.0
     e_sum = np.zeros(3)
+    rot = np.empty((3, 3))
     sq_sum = 0.0
     leader_form = 0.0
     n_lost = 0
     for i in range(n):
-        qx, qy, qz, qw = states[i, 6], states[i, 7], states[i, 8], states[i, 9]
+        qx, qy, qz = states[i, 6], states[i, 7], states[i, 8]
         e_r = 2.0 * (qx * qx + qy * qy + qz * qz)
         c = q_a * e_r * e_r
         for a in range(4):
@@ -166,18 +167,10 @@ def stage_costs(
         dvx, dvy, dvz = v_hat[0] - vx, v_hat[1] - vy, v_hat[2] - vz
         if i > 0:
             # e_vF in the follower's body frame (eq. 9b): R^T (v_hat_L - v_F); the norm is frame invariant.
-            r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-            r10 = 2.0 * (qx * qy + qz * qw)
-            r20 = 2.0 * (qx * qz - qy * qw)
-            r01 = 2.0 * (qx * qy - qz * qw)
-            r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-            r21 = 2.0 * (qy * qz + qx * qw)
-            r02 = 2.0 * (qx * qz + qy * qw)
-            r12 = 2.0 * (qy * qz - qx * qw)
-            r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-            ev0 = r00 * dvx + r10 * dvy + r20 * dvz
-            ev1 = r01 * dvx + r11 * dvy + r21 * dvz
-            ev2 = r02 * dvx + r12 * dvy + r22 * dvz
+            _rotation_row(states[i, 6:10], rot)
+            ev0 = rot[0, 0] * dvx + rot[1, 0] * dvy + rot[2, 0] * dvz
+            ev1 = rot[0, 1] * dvx + rot[1, 1] * dvy + rot[2, 1] * dvz
+            ev2 = rot[0, 2] * dvx + rot[1, 2] * dvy + rot[2, 2] * dvz
         else:
             ev0, ev1, ev2 = dvx, dvy, dvz
         c += q_v[0] * ev0 * ev0 + q_v[1] * ev1 * ev1 + q_v[2] * ev2 * ev2
