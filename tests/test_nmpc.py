@@ -13,8 +13,8 @@ from baselines.nmpc import (  # noqa: E402
     LeaderNmpc,
     NmpcWeights,
     SolverOptions,
-    core,  # noqa: E402
     make_policies,
+    ocp,  # noqa: E402
 )
 from baselines.rollout import run_episode  # noqa: E402
 from formation_env.dynamics import QuadrotorParams, hover_state, rotation_matrix, step  # noqa: E402
@@ -139,7 +139,7 @@ def test_compiled_code_is_cached():
 
 
 def test_no_compiler_falls_back(monkeypatch):
-    monkeypatch.setattr(core, "find_compiler", lambda: None)
+    monkeypatch.setattr(ocp, "find_compiler", lambda: None)
     with pytest.warns(UserWarning, match="IPOPT"):
         auto = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=SolverOptions(solver="auto"))
     assert auto.solver.solver == "ipopt"

@@ -5,9 +5,11 @@ Needs the ``nmpc`` extra (casadi). ``solver="fast"`` (default) is a real-time-it
 ``solver="ipopt"`` is the converged CasADi + IPOPT reference, also used where no C compiler exists.
 """
 
-from baselines.nmpc.core import OcpSolver, SolverOptions, cache_dir
+from baselines.nmpc.codegen import cache_dir
+from baselines.nmpc.core import OcpSolver
 from baselines.nmpc.follower import FollowerNmpc
 from baselines.nmpc.leader import DEFAULT_ALPHA, LeaderNmpc
+from baselines.nmpc.ocp import SolverOptions
 from baselines.nmpc.policies import FollowerPolicy, LeaderPolicy, make_policies
 from baselines.nmpc.weights import NmpcWeights
 

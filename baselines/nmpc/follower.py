@@ -32,7 +32,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from baselines.nmpc.core import OcpSolver, OcpSpec, SolverOptions
+from baselines.nmpc.core import OcpSolver
 from baselines.nmpc.model import (
     INPUT_DIM,
     RK4_SUBSTEPS,
@@ -42,6 +42,7 @@ from baselines.nmpc.model import (
     discrete_step,
     rotation_matrix,
 )
+from baselines.nmpc.ocp import OcpSpec, SolverOptions
 from baselines.nmpc.weights import NmpcWeights, resolve_weights, sqrt_weight
 
 

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.nmpc.core import SolverOptions
 from baselines.nmpc.follower import FollowerNmpc
 from baselines.nmpc.leader import DEFAULT_ALPHA, LeaderNmpc
+from baselines.nmpc.ocp import SolverOptions
 
 # "fast": the compiled SQP-RTI where a C compiler exists, else CasADi + IPOPT (with a warning). "rti" forces the
 # RTI, which without a compiler runs in CasADi's virtual machine (~8 ms per follower solve, still faster than IPOPT).
