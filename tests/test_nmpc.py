@@ -1,5 +1,6 @@
 """NMPC reference policies (issue 3): convergence, fallbacks, locality, and the fast solver against IPOPT."""
 
+import dataclasses
 import time
 
 import numpy as np
@@ -107,7 +108,7 @@ def test_forced_failures_fall_back_to_shifted_plan_then_hover():
     u = ctrl.solve(xi_nan, [0.0, -1.0, 0.0], np.zeros(3), np.zeros(3))  # NaN state: shifted plan
     assert _in_U(u) and ctrl.last_stats["fallback"] and "fallback_shift" in ctrl.last_stats["status"]
     np.testing.assert_allclose(u, ctrl.spec.limits.project(plan[0]))
-    ctrl.solver.options.time_limit = 0.0  # every solve is "too slow" from now on
+    ctrl.solver.options = dataclasses.replace(ctrl.solver.options, time_limit=0.0)  # every solve too slow now
     statuses = []
     for _ in range(ctrl.horizon + 2):
         u = ctrl.solve(xi, [0.0, -1.0, 0.0], np.zeros(3), np.zeros(3))
@@ -223,14 +224,16 @@ def test_overspeed_start_uses_soft_qp_and_recovers():
     xi = hover_state((0.0, 1.0, 0.0))
     xi[3:6] = [0.25, 0.0, 0.0]  # 2.5 x v_max: the hard speed rows cannot be met at the first stages
     x_l = np.zeros(3)
-    speeds = []
+    speeds, soft_qps = [], 0
     for _ in range(60):
         chi = rotation_matrix(xi[6:10]).T @ (x_l - xi[:3])
         u = ctrl.solve(xi, chi, np.zeros(3), np.zeros(3))
         assert _in_U(u)
+        assert ctrl.last_stats["status"] == "ok"
+        soft_qps += ctrl.last_stats["soft_qps"]
         xi = step(xi, u, PARAMS, DT)
         speeds.append(np.linalg.norm(xi[3:6]))
-    assert ctrl.solver._soft_count > 0
+    assert soft_qps > 0
     assert ctrl.solver.counters["fallbacks"] == 0
     assert speeds[-1] <= PARAMS.v_max
 
@@ -270,23 +273,24 @@ def test_follower_policy_dead_reckons_when_leader_not_visible():
 
 
 # Golden regression: the first 5 actions of paper-2 from fixed initial states (fast solver, explicit weights and
-# alpha). A change here means the controllers' behaviour changed: regenerate only on purpose.
+# alpha). A change here means the controllers' behaviour changed: regenerate only on purpose (last: the globalised
+# SQP of issue 7, whose first steps no longer run 10 untimed start-up iterations).
 GOLDEN_ACTIONS = np.array([
-    [[-1.61867e-04, -1.2212023e-02, 1.43076941e-01, 6.44e-06],
-     [-8.1042007e-02, 4.67168152e-01, -1.40789434e-01, 5.7498161e-02],
-     [1.8174345e-02, 2.65886635e-01, 4.13159877e-01, 3.8609210e-02]],
-    [[1.48785e-04, 2.17245e-03, -8.2673758e-02, 4.335e-06],
-     [1.3692040e-02, -2.31817871e-01, 7.3735148e-02, 5.4743648e-02],
-     [-3.452271e-03, -1.83035836e-01, -2.72132933e-01, 3.8462751e-02]],
-    [[5.6117e-05, 6.050666e-03, -9.4146080e-02, 1.567e-06],
-     [1.8398222e-02, -2.84638315e-01, 9.6147068e-02, 4.4789530e-02],
-     [-1.7176947e-02, -2.03205779e-01, -3.02517503e-01, 3.2871038e-02]],
-    [[-4.8209e-05, 4.666669e-03, -3.9121225e-02, -3.5e-08],
-     [2.779099e-03, -1.34805590e-01, 4.5992166e-02, 3.2046024e-02],
-     [-1.741718e-03, -7.9648055e-02, -1.19183123e-01, 2.4996668e-02]],
-    [[1.906e-06, 1.719352e-03, 9.743617e-03, -6.8e-07],
-     [-2.5880583e-02, 1.8879810e-02, -1.2002331e-02, 2.1606930e-02],
-     [4.863654e-03, 4.2851482e-02, 6.3011520e-02, 1.8459855e-02]],
+    [[0, -0.00848555658, 0.105558544, 0],
+     [-0.0695759878, 0.475917906, -0.137591645, 0.060979899],
+     [0.018189827, 0.265872002, 0.413139999, 0.038611494]],
+    [[6.93833645e-05, -0.00306144706, -0.0274995565, 2.37972245e-06],
+     [0.0101248398, -0.255337685, 0.0720853731, 0.0549063534],
+     [-0.00354962749, -0.182867467, -0.272310108, 0.0385867581]],
+    [[6.80286466e-05, 0.00483673904, -0.0850146785, 2.11545103e-06],
+     [0.0185023956, -0.284195036, 0.0935626552, 0.0465859324],
+     [-0.0172296613, -0.202270895, -0.303354681, 0.0343482122]],
+    [[-5.72151339e-06, 0.00586227747, -0.0523273386, 4.70618488e-07],
+     [0.00236140634, -0.130066782, 0.0464041494, 0.0345759243],
+     [-0.0017651401, -0.0790759474, -0.11778447, 0.0271938983]],
+    [[-2.1519736e-05, 0.00312095042, -0.00436276756, -4.61601019e-07],
+     [-0.0266671237, 0.0226731505, -0.00855499133, 0.0236764401],
+     [0.00478933705, 0.0406725407, 0.0615718514, 0.0203734376]],
 ])
 
 

@@ -6,11 +6,11 @@ Needs the ``nmpc`` extra (casadi). ``solver="fast"`` (default) is a real-time-it
 """
 
 from baselines.nmpc.codegen import cache_dir
-from baselines.nmpc.core import OcpSolver
 from baselines.nmpc.follower import FollowerNmpc
 from baselines.nmpc.leader import DEFAULT_ALPHA, LeaderNmpc
 from baselines.nmpc.ocp import SolverOptions
 from baselines.nmpc.policies import FollowerPolicy, LeaderPolicy, make_policies
+from baselines.nmpc.solver import OcpSolver
 from baselines.nmpc.weights import NmpcWeights
 
 __all__ = [

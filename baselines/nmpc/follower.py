@@ -32,7 +32,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from baselines.nmpc.core import OcpSolver
 from baselines.nmpc.model import (
     INPUT_DIM,
     RK4_SUBSTEPS,
@@ -43,6 +42,7 @@ from baselines.nmpc.model import (
     rotation_matrix,
 )
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
+from baselines.nmpc.solver import OcpSolver
 from baselines.nmpc.weights import NmpcWeights, resolve_weights, sqrt_weight
 
 

@@ -43,9 +43,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from baselines.nmpc.core import OcpSolver
 from baselines.nmpc.model import INPUT_DIM, RK4_SUBSTEPS, STATE_DIM, InputLimits, attitude_error, discrete_step
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
+from baselines.nmpc.solver import OcpSolver
 from baselines.nmpc.weights import NmpcWeights, resolve_weights, sqrt_weight
 
 DEFAULT_ALPHA = 0.5  # [1/m], eq. 13; see the module docstring for the choice

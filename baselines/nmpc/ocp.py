@@ -18,6 +18,7 @@ import warnings
 from dataclasses import dataclass, field
 
 import casadi as ca
+import numpy as np
 
 from baselines.nmpc.codegen import find_compiler
 from baselines.nmpc.model import InputLimits
@@ -57,36 +58,64 @@ class OcpSpec:
     speed_smoothing: float | None = None
 
 
-@dataclass
+@dataclass(frozen=True)
 class SolverOptions:
-    """Options of the NMPC solvers.
+    """Options of the NMPC solvers (immutable; ``dataclasses.replace`` makes a variant).
 
     Attributes:
-        solver: "rti" (fast SQP-RTI, default), "ipopt" (converged reference) or "auto" (rti if a C compiler
-            exists, else ipopt).
+        solver: "rti" (fast globalised SQP-RTI), "ipopt" (converged reference) or "auto" (default: rti if a C
+            compiler exists, else ipopt).
         compile: compile the RTI functions to C (default True when a compiler exists).
         qp_solver: conic plugin for the dense RTI QP ("daqp" default; "qpoases" also works).
-        rti_iterations: QP iterations per control step (1 = real-time iteration).
-        startup_iterations: iterations at the first call after construction / reset (untimed) and after a
-            failure (timed): at v = 0 the linearised speed constraint has zero gradient.
-        slack_l1, slack_l2: soft speed-limit penalties rho1, rho2 (units of cost per (m/s)^2 of excess).
+        max_sqp_iterations: QP iterations allowed in one control step when the first (real-time) iteration is
+            judged poor (``rti.py``); 1 gives a plain RTI with no extra iterations.
+        line_search: backtrack each step on the merit function (False: full Gauss-Newton steps, as a plain RTI).
+        armijo: sufficient-decrease fraction eta of the line search (phi must fall by eta alpha pred).
+        min_step: smallest step length alpha tried by the line search.
+        accept_ratio: a full step is trusted when its actual merit decrease is at least this fraction of the
+            QP model's prediction.
+        kkt_tol: the SQP has converged when the model predicts a merit decrease below kkt_tol (1 + phi).
+        escalate_ipopt: when the SQP does not converge, solve the step with warm-started IPOPT (built on first
+            use) before falling back to the shifted plan.
+        slack_l1, slack_l2: soft speed-limit penalties rho1, rho2 (cost per (m/s)^2 of excess).
         speed_margin: the planned speed limit is v_max (1 - speed_margin): a one-iteration RTI linearises
             ||v||^2 <= v_max^2 and otherwise overshoots it by up to ~0.3 %.
-        time_limit: a solve slower than this [s] is reported and its result replaced by the shifted plan
-            (None: no limit).
-        ipopt_options: extra IPOPT options for ``solver="ipopt"``.
+        time_limit: wall-time budget of one control step [s] (None: no limit). The SQP stops iterating at it,
+            IPOPT is given it as ``max_wall_time``, and a step that still exceeds it is reported (``slow``) and
+            replaced by the shifted plan.
+        ipopt_options: extra IPOPT options (for ``solver="ipopt"`` and the IPOPT rung).
     """
 
     solver: str = "auto"
     compile: bool | None = None
     qp_solver: str = "daqp"
-    rti_iterations: int = 1
-    startup_iterations: int = 10
+    max_sqp_iterations: int = 25
+    line_search: bool = True
+    armijo: float = 1e-4
+    min_step: float = 1.0 / 64.0
+    accept_ratio: float = 0.5
+    kkt_tol: float = 1e-4
+    escalate_ipopt: bool = True
     slack_l1: float = 1e3
     slack_l2: float = 1e5
     time_limit: float | None = None
     speed_margin: float = 0.005
     ipopt_options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.solver not in ("rti", "ipopt", "auto"):
+            raise ValueError(f"SolverOptions.solver: unknown solver {self.solver!r}; use 'rti', 'ipopt' or 'auto'")
+        if not isinstance(self.max_sqp_iterations, int) or self.max_sqp_iterations < 1:
+            raise ValueError(f"SolverOptions.max_sqp_iterations must be an int >= 1, got {self.max_sqp_iterations!r}")
+        for name in ("armijo", "min_step", "accept_ratio", "kkt_tol", "slack_l1", "slack_l2", "speed_margin"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"SolverOptions.{name} must be a finite number >= 0, got {value!r}")
+        if not 0 < self.min_step <= 1:
+            raise ValueError(f"SolverOptions.min_step must be in (0, 1], got {self.min_step!r}")
+        if self.time_limit is not None and not (np.isfinite(self.time_limit) and self.time_limit >= 0):
+            raise ValueError(f"SolverOptions.time_limit must be None or a finite number >= 0 [s], "
+                             f"got {self.time_limit!r}")
 
 
 def _resolve_solver(options: SolverOptions) -> tuple[str, bool]:

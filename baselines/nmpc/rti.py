@@ -1,0 +1,425 @@
+"""The fast NMPC solver: a condensed Gauss-Newton SQP with a merit line search (``solver="rti"``).
+
+Each control step starts from the shifted previous plan and takes one real-time iteration (SQP-RTI, Diehl et al.
+2005): one Gauss-Newton QP in the 4N scaled input steps of the single-shooting (condensed) problem. The residual
+Jacobian (forward sensitivities through the stage Jacobians), the constraint rows and the bounds come from
+CasADi-generated C; H = J^T J (plus curvature) and g = J^T r from a small C kernel that uses J's block-triangular
+structure (``codegen.gn_kernel``); the dense QP is solved by DAQP through ``casadi.conic`` (speed rows hard; only if
+that QP is infeasible, again with the N slacks). Two curvature terms are added to Gauss-Newton because plain
+Gauss-Newton fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k`` (it drifts past v_max otherwise)
+and, for the leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``).
+
+Globalisation (``sqp``): a full Gauss-Newton step far from the last solution (a large yaw or tilt error, a new
+start) can diverge while every QP reports success. Every step is therefore line-searched on the exact-penalty merit
+
+    phi(U) = ||r(U)||^2 + 2 sum_k (rho1 s_k + rho2 s_k^2 / 2),   s_k = max(0, ||v_{k+1}||^2 - v_lim^2)
+
+(the soft QP's own penalty: single shooting has no dynamics defects), backtracking from alpha = 1 until the
+Armijo condition phi(U + alpha dU) <= phi(U) - eta alpha pred holds, pred being the decrease the QP model predicts.
+One iteration is accepted as the real-time step when it is judged good: a full step (alpha = 1) whose actual
+decrease matches the model's (ratio >= ``accept_ratio``) or which the model says is converged, and no speed
+excess beyond the planning margin. Otherwise the SQP iterates (each step line-searched) until it converges or
+reaches ``max_sqp_iterations``; the caller (``solver.OcpSolver``) escalates further when it does not converge.
+
+Measured alternatives (this machine, follower, per QP): HPIPM on the multiple-shooting QP through
+``casadi.conic`` converged in 7 interior-point iterations but cost 1.3-1.6 ms (0.13 ms per iteration plus
+0.4 ms of interface), and needs ``inf`` lowered from 1e8 to converge; DAQP on the condensed QP with eq. 4's
+polytope as 80 general rows cost 3.3 ms; with the torque bound as a box at the iterate's thrust (below) and
+only the N speed rows general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
+below; DAQP's cost is dominated by its O(n^3) set-up). numpy's multithreaded BLAS for J^T J was 4x slower than
+single-threaded on the shared two cores, hence the assembly in C; CasADi's own sparse J^T J took 0.25 ms
+(follower) where the kernel takes 0.1 ms.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+import warnings
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from baselines.nmpc.buffers import BufferedFunction
+from baselines.nmpc.codegen import compile_function, gn_kernel
+from baselines.nmpc.model import INPUT_DIM
+from baselines.nmpc.ocp import OcpSpec, SolverOptions
+
+
+@dataclass
+class SqpResult:
+    """Outcome of ``CondensedRti.sqp`` for one control step.
+
+    Attributes:
+        U: the plan after the last accepted step (physical inputs, N * 4); the start plan if no step was taken.
+        lam: speed-row multipliers after the last accepted step.
+        converged: the last step passed the judge (see the module docstring).
+        iterations: QP iterations taken.
+        reason: why it is not converged ("" when converged).
+        merit_start, merit: phi at the start plan (the shifted previous plan) and at ``U``.
+        cost: ||r(U)||^2 (the predicted cost of the plan, without the speed penalty).
+        speed_excess: max_k ||v_{k+1}|| - v_max over the plan [m/s] (positive: the plan violates eq. 3).
+        alpha: the last step length; step_inf: max |dU / u_scale| of the last step; ratio: its actual over
+            predicted merit decrease; pred: its predicted decrease; soft_qps: QPs that needed the slacks.
+    """
+
+    U: np.ndarray
+    lam: np.ndarray
+    converged: bool
+    iterations: int
+    reason: str
+    merit_start: float
+    merit: float
+    cost: float
+    speed_excess: float
+    alpha: float = 1.0
+    step_inf: float = 0.0
+    ratio: float = 1.0
+    pred: float = 0.0
+    soft_qps: int = 0
+
+
+class CondensedRti:
+    """The condensed Gauss-Newton QP of an ``OcpSpec`` and its globalised SQP (see the module docstring).
+
+    Args:
+        spec: the OCP.
+        options: solver options (QP plugin, slack weights, line search and judge settings).
+        speed_limit: the planned speed limit v_lim [m/s] (v_max less the margin).
+        compiled: compile the generated functions to C.
+        build_info: dict that receives build statistics (compile times, cache hits).
+    """
+
+    def __init__(self, spec: OcpSpec, options: SolverOptions, speed_limit: float, compiled: bool,
+                 build_info: dict):
+        self.spec, self.options, self.speed_limit = spec, options, float(speed_limit)
+        self.N, self.nu = spec.horizon, INPUT_DIM
+        self.nU = self.N * self.nu
+        self.compiled = compiled
+        self._scale = np.tile(spec.limits.u_scale, self.N)
+        qp_data, merit = self._build_qp_data(), self._build_merit()
+        if self.compiled:
+            try:
+                qp_data = compile_function(qp_data, build_info)
+                merit = compile_function(merit, {})
+            except RuntimeError as err:  # pragma: no cover - depends on the machine
+                warnings.warn(f"{err}; running the RTI in CasADi's virtual machine", stacklevel=3)
+                self.compiled = False
+        self._data = BufferedFunction(qp_data)
+        shared = {name: self._data.ins[name] for name in ("z0", "p", "P")}
+        self._merit = BufferedFunction(merit, shared)
+        self._build_qps()
+        self._kernel = gn_kernel(build_info) if self.compiled else None
+        if self._kernel is not None:
+            ptr, dbl = ctypes.POINTER, ctypes.c_double
+            out, h = self._data.outs, self._qp["hard"].ins
+            self._kargs = (ctypes.c_int(self._nr), ctypes.c_int(self._nc), ctypes.c_int(self.nU),
+                           out["J"].ctypes.data_as(ptr(dbl)), out["r"].ctypes.data_as(ptr(dbl)),
+                           self._rs.ctypes.data_as(ptr(ctypes.c_int)), out["Jc"].ctypes.data_as(ptr(dbl)),
+                           self._cs.ctypes.data_as(ptr(ctypes.c_int)), h["h"].ctypes.data_as(ptr(dbl)),
+                           h["g"].ctypes.data_as(ptr(dbl)))
+
+    # ------------------------------------------------------------------------------------------------ build
+    def _build_qp_data(self) -> ca.Function:
+        """The condensed QP data at a plan U: Jacobians, residuals, speed rows and the box of eq. 4.
+
+        Variables w = dU / u_scale (N nu). Forward sensitivities through the stage Jacobians give the residual
+        Jacobian J and the velocity Jacobians Jv_k; H = J^T J + sum_k Jv_k^T W_k Jv_k (Gauss-Newton plus the exact
+        curvature of the speed constraint and of eq. 13's speed), g = J^T r, the linearised speed rows
+        2 v_k^T Jv_k dU <= v_lim^2 - ||v_k||^2, and the box of eq. 4 with |tau_xy| <= T a_l / 4 taken at the
+        iterate's thrust (the applied input is projected into U exactly).
+        """
+        spec, N, nu = self.spec, self.N, self.nu
+        nz = spec.nz
+        z = ca.SX.sym("z", nz)
+        u = ca.SX.sym("u", nu)
+        ps = ca.SX.sym("p", spec.n_p)
+        pk = ca.SX.sym("pk", spec.n_pk)
+        eps = spec.speed_smoothing
+        ds = ca.SX.sym("ds", 1)
+        if eps is not None:  # speed enters only through s = ||v||_eps (+ ds, to differentiate the cost by s)
+            zn = spec.dynamics_s(z, u, ps, pk, ca.sqrt(ca.dot(z[3:6], z[3:6]) + eps ** 2) + ds)
+        else:
+            zn = spec.dynamics(z, u, ps, pk)
+        fj = ca.Function("fj", [z, u, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.jacobian(zn, u)])
+        r = spec.residual(z, u, ps, pk)
+        rj = ca.Function("rj", [z, u, ps, pk], [r, ca.jacobian(r, z), ca.jacobian(r, u)])
+        rN = spec.terminal(z, ps, pk)
+        tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, z)])
+        z0 = ca.MX.sym("z0", nz)
+        U = ca.MX.sym("U", nu * N)
+        p = ca.MX.sym("p", spec.n_p)
+        P = ca.MX.sym("P", spec.n_pk, N + 1)
+        lam = ca.MX.sym("lam", N)
+        dS = ca.MX.sym("dS", N)
+        scale = ca.DM(np.tile(spec.limits.u_scale, N))
+        res, jrows, crow, cval, curv, jvs, vs = [], [], [], [], [], [], []
+        zk = z0
+        S = None
+        for k in range(N):
+            uk = U[k * nu:(k + 1) * nu]
+            rk, Rz, Ru = rj(zk, uk, p, P[:, k])
+            pad = ca.MX(rk.shape[0], nu * (N - k - 1))
+            block = ca.horzcat(ca.mtimes(Rz, S), Ru, pad) if S is not None else ca.horzcat(Ru, pad)
+            res.append(rk)
+            jrows.append(block)
+            zk, A, B = fj(zk, uk, p, P[:, k], dS[k])
+            S = ca.horzcat(ca.mtimes(A, S), B) if S is not None else B
+            v = zk[3:6]
+            Jv = ca.horzcat(S[3:6, :], ca.MX(3, nu * (N - k - 1)))
+            cval.append(ca.dot(v, v))
+            crow.append(2 * ca.mtimes(v.T, Jv))
+            vs.append(v)
+            jvs.append(Jv)
+        rN_, RzN = tj(zk, p, P[:, N])
+        res.append(rN_)
+        jrows.append(ca.mtimes(RzN, S))
+        r_all = ca.vertcat(*res)
+        # Curvature added to Gauss-Newton, per predicted velocity v = v_{k+1} (one 3x3 weight W_k per stage):
+        #   speed constraint ||v||^2 <= v_max^2 with multiplier lam_k:           a_k I,  a_k = 2 lam_k;
+        #   eq. 13's smoothed speed s = rho = sqrt(||v||^2 + eps^2) used by stage k+1, weighted by
+        #   mu = d cost / d s >= 0 (reverse AD; the QP objective is half the cost):  b_k (I - v v^T / rho^2),
+        #   b_k = mu / (2 rho).
+        # W_k = c1^2 (I - ...) in factored form L = c1 I + c2 v v^T (L^2 = W_k), rows L Jv_k (3 per stage).
+        mu = ca.gradient(ca.dot(r_all, r_all), dS) if eps is not None else None
+        for k in range(N):
+            a_k = 2 * ca.fmax(lam[k], 0)
+            v, Jv = vs[k], jvs[k]
+            if mu is None or k + 1 >= N:
+                curv.append(ca.sqrt(a_k) * Jv)
+                continue
+            rho2 = ca.dot(v, v) + eps ** 2
+            b_k = 0.5 * ca.fmax(mu[k + 1], 0) / ca.sqrt(rho2)
+            c1 = ca.sqrt(a_k + b_k)
+            c_par = ca.sqrt(a_k + b_k * eps ** 2 / rho2)  # eigenvalue^(1/2) along v
+            c2 = -b_k / (rho2 * (c_par + c1) + 1e-30)  # (c_par - c1) / ||v||^2, cancellation-free
+            L = c1 * ca.MX.eye(3) + c2 * ca.mtimes(v, v.T)
+            curv.append(ca.mtimes(L, Jv))
+        Dsc = ca.diag(scale)
+        J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
+        Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
+        Arow = ca.mtimes(ca.vertcat(*crow), Dsc)
+        uba = self.speed_limit ** 2 - ca.vertcat(*cval)
+        # box of eq. 4 in scaled step units, torque bound at the iterate's thrust
+        lbU = ca.DM(np.tile(spec.limits.lbu, N))
+        ubU = ca.DM(np.tile(spec.limits.ubu, N))
+        T = ca.fmax(U[0::nu], 0)
+        bnd = T * spec.limits.lever
+        lb, ub = [], []
+        for k in range(N):
+            lb += [lbU[4 * k], ca.fmax(lbU[4 * k + 1], -bnd[k]), ca.fmax(lbU[4 * k + 2], -bnd[k]), lbU[4 * k + 3]]
+            ub += [ubU[4 * k], ca.fmin(ubU[4 * k + 1], bnd[k]), ca.fmin(ubU[4 * k + 2], bnd[k]), ubU[4 * k + 3]]
+        lbx = (ca.vertcat(*lb) - U) / scale
+        ubx = (ca.vertcat(*ub) - U) / scale
+        # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
+        J, Jc, Arow, uba, lbx, ubx, r_all = ca.substitute([J, Jc, Arow, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
+        # J and Jc leave as dense column-major blocks; H = J^T J + Jc^T Jc and g = J^T r are formed by a small C
+        # kernel (gn_kernel) that uses their block-lower-triangular structure: column j (input stage j // 4) is
+        # zero above row rs[j] (resp. cs[j]), so every entry of H is one contiguous dot product.
+        nr_stage = res[0].shape[0]
+        self._nr, self._nc = r_all.shape[0], Jc.shape[0]
+        stage_of_col = np.arange(nu * N) // nu
+        self._rs = np.ascontiguousarray(stage_of_col * nr_stage, dtype=np.int32)
+        self._cs = np.ascontiguousarray(stage_of_col * 3, dtype=np.int32)
+        return ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
+                           [ca.densify(J), ca.densify(Jc), r_all, ca.densify(Arow), uba, lbx, ubx,
+                            ca.dot(r_all, r_all)],
+                           ["z0", "U", "p", "P", "lam"], ["J", "Jc", "r", "a", "uba", "lbx", "ubx", "cost"])
+
+    def _build_merit(self) -> ca.Function:
+        """phi's parts at a plan U, without derivatives: the cost ||r||^2 and the predicted ||v_{k+1}||^2."""
+        spec, N, nu = self.spec, self.N, self.nu
+        z0 = ca.SX.sym("z0", spec.nz)
+        U = ca.SX.sym("U", nu * N)
+        p = ca.SX.sym("p", spec.n_p)
+        P = ca.SX.sym("P", spec.n_pk, N + 1)
+        zk, cost, vsq = z0, 0, []
+        for k in range(N):
+            uk = U[k * nu:(k + 1) * nu]
+            rk = spec.residual(zk, uk, p, P[:, k])
+            cost += ca.dot(rk, rk)
+            zk = spec.dynamics(zk, uk, p, P[:, k])
+            vsq.append(ca.dot(zk[3:6], zk[3:6]))
+        rN = spec.terminal(zk, p, P[:, N])
+        cost += ca.dot(rN, rN)
+        return ca.Function(f"{spec.name}_merit", [z0, U, p, P], [cost, ca.vertcat(*vsq)],
+                           ["z0", "U", "p", "P"], ["cost", "vsq"])
+
+    def _build_qps(self) -> None:
+        """DAQP through ``casadi.conic``: the hard QP (speed rows as constraints, nU variables) and, for when it is
+        infeasible (the speed cannot be brought under the limit in time), the soft QP with one slack per stage
+        (nU + N variables; penalty rho1 s + rho2 s^2 / 2, exact for multipliers below rho1)."""
+        N, nU, o = self.N, self.nU, self.options
+        nw = nU + N
+        opts = {"error_on_fail": False}
+        hard = ca.conic("qp_hard", o.qp_solver, {"h": ca.Sparsity.dense(nU, nU), "a": ca.Sparsity.dense(N, nU)}, opts)
+        soft = ca.conic("qp_soft", o.qp_solver, {"h": ca.Sparsity.dense(nw, nw), "a": ca.Sparsity.dense(N, nw)}, opts)
+        out = self._data.outs
+        hard_in = {name: out[name] for name in ("a", "uba", "lbx", "ubx")}
+        hard_in.update(h=np.zeros(nU * nU), g=np.zeros(nU), lba=np.full(N, -np.inf))
+        soft_in = {"h": np.zeros(nw * nw), "g": np.zeros(nw), "a": np.zeros(N * nw), "uba": np.zeros(N),
+                   "lba": np.full(N, -np.inf), "lbx": np.zeros(nw), "ubx": np.zeros(nw)}
+        self._qp = {"hard": BufferedFunction(hard, hard_in), "soft": BufferedFunction(soft, soft_in)}
+
+    # ------------------------------------------------------------------------------------------------ runtime
+    def penalty(self, vsq: np.ndarray) -> float:
+        """The merit's speed penalty 2 sum_k (rho1 s_k + rho2 s_k^2 / 2), s_k = max(0, ||v_{k+1}||^2 - v_lim^2)."""
+        s = np.maximum(np.asarray(vsq) - self.speed_limit ** 2, 0.0)
+        return float(2.0 * (self.options.slack_l1 * s.sum() + 0.5 * self.options.slack_l2 * (s @ s)))
+
+    def set_problem(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> None:
+        """The initial state and the parameters of this control step (shared by every evaluation)."""
+        ins = self._data.ins
+        ins["z0"][:] = z0
+        ins["p"][:] = p
+        ins["P"][:] = P.ravel(order="F")
+
+    def merit(self, U: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """(phi, cost, predicted ||v||^2 per stage) of plan U for the problem set by ``set_problem``."""
+        self._merit.ins["U"][:] = U
+        out = self._merit()
+        cost = float(out["cost"][0])
+        return cost + self.penalty(out["vsq"]), cost, out["vsq"]
+
+    def _hessian(self) -> None:
+        """H = J^T J + Jc^T Jc and g = J^T r into the hard QP's inputs (C kernel, or numpy without a compiler)."""
+        if self._kernel is not None:
+            self._kernel(*self._kargs)
+            return
+        out, nU, q = self._data.outs, self.nU, self._qp["hard"].ins
+        J = out["J"].reshape(nU, self._nr).T
+        Jc = out["Jc"].reshape(nU, self._nc).T
+        q["h"][:] = (J.T @ J + Jc.T @ Jc).ravel(order="F")
+        q["g"][:] = J.T @ out["r"]
+
+    def _fill_soft(self) -> None:
+        nU, N, o = self.nU, self.N, self.options
+        nw = nU + N
+        out, hard, q = self._data.outs, self._qp["hard"].ins, self._qp["soft"].ins
+        H = q["h"].reshape(nw, nw, order="F")  # views into the buffers
+        A = q["a"].reshape(N, nw, order="F")
+        H[:nU, :nU] = hard["h"].reshape(nU, nU, order="F")
+        H[nU:, nU:] = np.eye(N) * o.slack_l2
+        q["g"][:nU] = hard["g"]
+        q["g"][nU:] = o.slack_l1
+        A[:, :nU] = out["a"].reshape(N, nU, order="F")
+        A[:, nU:] = -np.eye(N)
+        q["uba"][:] = out["uba"]
+        q["lbx"][:nU] = out["lbx"]
+        q["ubx"][:nU] = out["ubx"]
+        q["lbx"][nU:] = 0.0
+        q["ubx"][nU:] = np.inf
+
+    def _qp_step(self, key: str) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """Solve one QP; (x, lam_a, objective) or None when it failed or returned non-finite values."""
+        qp = self._qp[key]
+        out = qp()
+        if not (np.all(np.isfinite(out["x"])) and qp.stats().get("success", True)):
+            return None
+        return out["x"], out["lam_a"], float(out["cost"][0])
+
+    def _qp_data(self, U: np.ndarray, lam: np.ndarray) -> tuple[float, np.ndarray]:
+        """Evaluate the QP data at U; returns (cost, predicted ||v||^2 per stage)."""
+        ins = self._data.ins
+        ins["U"][:] = U
+        ins["lam"][:] = lam
+        out = self._data()
+        return float(out["cost"][0]), self.speed_limit ** 2 - out["uba"]
+
+    def iterate(self, U: np.ndarray, lam: np.ndarray, line_search: bool = True) -> dict | None:
+        """One line-searched Gauss-Newton step from plan U (problem from ``set_problem``).
+
+        The QP has hard speed rows when the plan keeps the speed limit, else the slacks: then dU = 0 is feasible
+        and the model's decrease of phi is never negative. Returns None when the QP failed, else a dict with the
+        new plan ``U``, multipliers ``lam``, ``alpha`` (0: no step taken), ``phi0`` / ``phi`` (merit before /
+        after), ``pred`` (model decrease of the full step), ``ratio`` (actual / predicted decrease),
+        ``step_inf``, ``vsq`` and ``cost`` (after), ``soft``, ``converged`` (the model predicts a decrease below
+        ``kkt_tol`` (1 + phi0)) and ``accepted`` (a step with sufficient decrease, or a converged null step).
+        """
+        o = self.options
+        cost0, vsq0 = self._qp_data(U, lam)
+        phi0 = cost0 + self.penalty(vsq0)
+        self._hessian()
+        soft = bool(np.max(vsq0) > self.speed_limit ** 2)
+        step = None if soft else self._qp_step("hard")
+        if step is None:  # over the limit, or the hard rows are infeasible: the soft QP (exact penalty)
+            soft = True
+            self._fill_soft()
+            step = self._qp_step("soft")
+            if step is None:
+                return None
+        x, lam_qp, objective = step
+        dU = x[: self.nU] * self._scale
+        # model of phi after the full step: cost + 2 * (QP objective) (the QP objective is half the cost model,
+        # and includes half the slack penalty for the soft QP; the hard QP's linearised speed rows hold)
+        pred = max(phi0 - (cost0 + 2.0 * objective), 0.0)
+        tol = 1e-12 * (1.0 + abs(phi0))
+        converged = pred <= o.kkt_tol * (1.0 + abs(phi0))
+        alpha, accepted = 1.0, False
+        while True:
+            U_try = U + alpha * dU
+            phi, cost, vsq = self.merit(U_try)
+            if np.isfinite(phi) and (not line_search or phi <= phi0 - o.armijo * alpha * pred + tol):
+                accepted = True
+                break
+            if converged:  # stationary: no decrease left to find
+                break
+            alpha *= 0.5
+            if alpha < o.min_step:
+                break
+        if not accepted:
+            result = {"U": U, "lam": lam, "alpha": 0.0, "phi": phi0, "ratio": 0.0, "step_inf": 0.0, "vsq": vsq0,
+                      "cost": cost0}
+            accepted = converged
+        else:
+            ratio = (phi0 - phi) / (alpha * pred) if pred > tol else 1.0
+            result = {"U": U_try, "lam": np.maximum(lam + alpha * (lam_qp[: self.N] - lam), 0.0), "alpha": alpha,
+                      "phi": phi, "ratio": float(ratio), "step_inf": float(np.max(np.abs(alpha * x[: self.nU]))),
+                      "vsq": vsq, "cost": cost}
+        result.update(phi0=phi0, pred=pred, soft=soft, converged=converged, accepted=accepted)
+        return result
+
+    def speed_excess(self, vsq: np.ndarray) -> float:
+        """max_k ||v_{k+1}|| - v_max of a plan [m/s] (negative: inside the speed limit of eq. 3)."""
+        return float(np.sqrt(max(float(np.max(vsq)), 0.0)) - self.spec.v_max)
+
+    def _trusted(self, it: dict) -> bool:
+        """The judge of a single real-time iteration: converged, or a full step that the model predicted and that
+        keeps the speed within the planning margin."""
+        o = self.options
+        within = self.speed_excess(it["vsq"]) <= o.speed_margin * self.spec.v_max
+        return it["converged"] or (it["alpha"] == 1.0 and it["ratio"] >= o.accept_ratio and within)
+
+    def sqp(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, U: np.ndarray, lam: np.ndarray,
+            max_iterations: int, deadline: float | None = None) -> SqpResult | None:
+        """Globalised SQP from plan U: the real-time iteration alone if the judge trusts it, else more
+        line-searched iterations until converged, ``max_iterations``, a failed line search or ``deadline`` (a
+        ``time.perf_counter()`` value). None when the first QP fails."""
+        o = self.options
+        self.set_problem(z0, p, P)
+        it = self.iterate(U, lam, o.line_search)
+        if it is None:
+            return None
+        first, n, soft = it, 1, int(it["soft"])
+        good = self._trusted(it)
+        while not good and it["accepted"] and n < max_iterations:
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            nxt = self.iterate(it["U"], it["lam"], o.line_search)
+            if nxt is None:
+                break
+            it, n, soft = nxt, n + 1, soft + int(nxt["soft"])
+            good = it["converged"]
+        reason = ""
+        if not good:
+            if not it["accepted"]:
+                reason = f"line search found no decrease (iteration {n})"
+            elif deadline is not None and time.perf_counter() > deadline:
+                reason = f"time limit reached after {n} iterations"
+            else:
+                reason = f"not converged after {n} iterations (predicted decrease {it['pred']:.3g})"
+        return SqpResult(U=it["U"].copy(), lam=it["lam"].copy(), converged=good, iterations=n, reason=reason,
+                         merit_start=first["phi0"], merit=it["phi"], cost=it["cost"],
+                         speed_excess=self.speed_excess(it["vsq"]), alpha=it["alpha"], step_inf=it["step_inf"],
+                         ratio=it["ratio"], pred=it["pred"], soft_qps=soft)

@@ -1,0 +1,229 @@
+"""The receding-horizon runtime of one agent's NMPC: warm start, the escalation ladder, and honest statistics.
+
+``OcpSolver(spec, options).solve(z0, p, P)`` returns the input u(k|k) to apply (always in U and finite) and fills
+``last_stats``. Each control step climbs the ladder only as far as it must; every rung is counted:
+
+1. ``rti``: one real-time iteration (a line-searched Gauss-Newton QP step, ``rti.CondensedRti``), used as is when
+   the judge accepts it (a full step that the QP model predicted, inside the speed limit);
+2. ``sqp``: more line-searched iterations, until converged or ``max_sqp_iterations``;
+3. ``ipopt``: warm-started IPOPT (``ipopt.IpoptNlp``, built on first use), when the SQP did not converge;
+4. ``shift``: the shifted previous plan, when no solver produced a plan (a failed QP and NLP, a non-finite
+   input or result, an exception, a step over ``time_limit``);
+5. ``hover``: the hover input, after N shifted steps or before any plan exists.
+
+With ``solver="ipopt"`` the ladder is ipopt, shift, hover. ``status`` is ``"ok"`` only for a plan that passed its
+rung's check (the judge or IPOPT's convergence). An SQP plan that neither converged nor was rescued by IPOPT, but
+improved the merit over the shifted plan, is applied and reported ``"degraded (<reason>)"``; a fallback is
+``"fallback_shift (<reason>)"`` or ``"fallback_hover (<reason>)"``. Solve times include every iteration of the call,
+the first call's included (there are no untimed start-up iterations).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from baselines.nmpc.ipopt import IpoptNlp
+from baselines.nmpc.model import INPUT_DIM
+from baselines.nmpc.ocp import OcpSpec, SolverOptions, _resolve_solver
+from baselines.nmpc.rti import CondensedRti
+
+RUNGS = ("rti", "sqp", "ipopt", "shift", "hover")
+COUNTER_NAMES = ("solves", *RUNGS, "degraded", "slow", "fallbacks", "hover_fallbacks")
+
+
+def _zero_counters() -> dict[str, int]:
+    return dict.fromkeys(COUNTER_NAMES, 0)
+
+
+class OcpSolver:
+    """Receding-horizon solver of an ``OcpSpec`` with warm start, the escalation ladder and statistics.
+
+    Call ``solve(z0, p, P)`` once per control step (``P`` has shape ``(n_pk, N + 1)``).
+
+    Attributes:
+        last_stats: the last step's ``status``, ``rung``, ``fallback`` / ``degraded`` (bool), ``solve_time`` [s],
+            ``iterations``, ``cost`` (predicted cost of the applied plan), ``cost_shift`` (merit of the shifted
+            previous plan at this step's state), ``merit``, ``speed_excess`` [m/s], ``alpha``, ``step_inf``,
+            ``ratio``, ``soft_qps`` (QPs that needed the speed slacks), the episode counts ``fallbacks``,
+            ``hover_fallbacks``, ``slow``, ``degraded_steps``, ``escalations`` (IPOPT rungs) and the cumulative
+            ``fallbacks_total``.
+        counters: per-episode counts of every rung and outcome (reset by ``reset()``); ``counters_total``: the
+            same over the solver's lifetime.
+    """
+
+    def __init__(self, spec: OcpSpec, options: SolverOptions | None = None):
+        self.spec = spec
+        self.options = options or SolverOptions()
+        self.solver, self.compiled = _resolve_solver(self.options)
+        self.N = spec.horizon
+        self.nu = INPUT_DIM
+        self.nU = self.N * self.nu
+        self.speed_limit = spec.v_max * (1.0 - self.options.speed_margin)
+        self.build_info: dict = {}
+        t0 = time.perf_counter()
+        self._rti: CondensedRti | None = None
+        self._ipopt: IpoptNlp | None = None
+        if self.solver == "rti":
+            self._rti = CondensedRti(spec, self.options, self.speed_limit, self.compiled, self.build_info)
+            self.compiled = self._rti.compiled
+        else:
+            self._ipopt = IpoptNlp(spec, self.options, self.speed_limit)
+        self.formulation = "condensed" if self._rti is not None else "nlp"
+        self.build_info["total_build_time"] = time.perf_counter() - t0
+        self.counters_total = _zero_counters()
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Start a new episode: forget the warm start and the episode's counts."""
+        self.U = np.tile(self.spec.limits.u_hover, self.N)
+        self.lam = np.zeros(self.N)
+        self._plan_valid = 0  # how many stages of self.U are a real (shifted) plan
+        if self._ipopt is not None:
+            self._ipopt.reset()
+        self._ipopt_warm = False
+        self.counters = _zero_counters()
+        self.last_stats: dict = {}
+
+    def _count(self, name: str) -> None:
+        self.counters[name] += 1
+        self.counters_total[name] += 1
+
+    def _ipopt_rung(self) -> IpoptNlp:
+        if self._ipopt is None:  # built on the first escalation (about 1 s), reported in build_info
+            t0 = time.perf_counter()
+            self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit)
+            self.build_info["ipopt_build_time"] = time.perf_counter() - t0
+        return self._ipopt
+
+    # ------------------------------------------------------------------------------------------------ solve
+    def solve(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """One control step: returns u(k|k) in U (always finite) and updates ``last_stats``."""
+        z0 = np.asarray(z0, dtype=np.float64).reshape(self.spec.nz)
+        p = np.asarray(p, dtype=np.float64).reshape(self.spec.n_p)
+        P = np.asarray(P, dtype=np.float64).reshape(self.spec.n_pk, self.N + 1)
+        self._count("solves")
+        t0 = time.perf_counter()
+        if not (np.all(np.isfinite(z0)) and np.all(np.isfinite(p)) and np.all(np.isfinite(P))):
+            outcome = {"rung": "fallback", "reason": "non_finite_input"}
+        else:
+            try:
+                outcome = self._climb(z0, p, P, t0)
+            except RuntimeError as err:  # casadi raises RuntimeError on evaluation errors
+                outcome = {"rung": "fallback", "reason": f"error: {err}"[:200]}
+        elapsed = time.perf_counter() - t0
+        limit = self.options.time_limit
+        if outcome["rung"] != "fallback" and limit is not None and elapsed > limit:
+            self._count("slow")
+            outcome = {**outcome, "rung": "fallback", "reason": f"slow ({elapsed * 1e3:.1f} ms)"}
+        u = self._apply(outcome)
+        self.last_stats = self._stats(outcome, elapsed)
+        self._advance()
+        return u
+
+    def fallback(self, reason: str) -> np.ndarray:
+        """A control step without a solve (e.g. the caller found its observation unusable): the shifted plan or
+        hover, counted and reported like any other fallback."""
+        self._count("solves")
+        u = self._apply({"rung": "fallback", "reason": reason})
+        self.last_stats = self._stats({"rung": "fallback", "reason": reason}, 0.0)
+        self._advance()
+        return u
+
+    def _climb(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, t0: float) -> dict:
+        """Climb the ladder; returns the outcome: ``rung``, the plan ``U`` / ``lam`` and the step's figures."""
+        o = self.options
+        deadline = None if o.time_limit is None else t0 + o.time_limit
+        if self._rti is None:
+            return self._try_ipopt(z0, p, P, {"reason": "", "iterations": 0})
+        res = self._rti.sqp(z0, p, P, self.U, self.lam, o.max_sqp_iterations, deadline)
+        if res is not None and res.converged:
+            self._ipopt_warm = False
+            return {"rung": "rti" if res.iterations == 1 else "sqp", "U": res.U, "lam": res.lam, "sqp": res,
+                    "iterations": res.iterations, "reason": ""}
+        reason = "qp_failed" if res is None else res.reason
+        base = {"reason": reason, "iterations": 0 if res is None else res.iterations, "sqp": res}
+        if o.escalate_ipopt and (deadline is None or time.perf_counter() < deadline):
+            outcome = self._try_ipopt(z0, p, P, base)
+            if outcome["rung"] == "ipopt":
+                return outcome
+            base["reason"] = outcome["reason"]
+        self._ipopt_warm = False
+        if res is not None and res.merit <= res.merit_start:  # improves on the shifted plan: apply, degraded
+            return {**base, "rung": "sqp", "degraded": True, "U": res.U, "lam": res.lam}
+        return {**base, "rung": "fallback"}
+
+    def _try_ipopt(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, base: dict) -> dict:
+        nlp = self._ipopt_rung()
+        guess = self.U if base.get("sqp") is None else base["sqp"].U
+        if self._rti is not None and not self._ipopt_warm:
+            nlp.reset()  # its stored solution is stale: start from the SQP's plan
+        U, info = nlp.solve(z0, p, P, guess)
+        iterations = base.get("iterations", 0) + int(info["iterations"])
+        if U is None:
+            reason = f"{base['reason']}; ipopt: {info['status']}" if base["reason"] else f"ipopt: {info['status']}"
+            return {**base, "rung": "fallback", "reason": reason, "iterations": iterations}
+        self._ipopt_warm = True
+        return {**base, "rung": "ipopt", "U": U, "lam": info["lam"], "iterations": iterations,
+                "ipopt_cost": info["cost"], "reason": base["reason"]}
+
+    # ------------------------------------------------------------------------------------------------ result
+    def _apply(self, outcome: dict) -> np.ndarray:
+        """Install the outcome's plan (or fall back) and return u(k|k)."""
+        rung = outcome["rung"]
+        if rung != "fallback":
+            self._count(rung)
+            if outcome.get("degraded"):
+                self._count("degraded")
+            self.U, self.lam = outcome["U"], outcome["lam"]
+            self._plan_valid = self.N
+            return self.spec.limits.project(self.U[: self.nu])
+        self._count("fallbacks")
+        self._ipopt_warm = False
+        if self._ipopt is not None:
+            self._ipopt.reset()
+        if self._plan_valid > 1:  # self.U was shifted at the end of the previous call
+            self._count("shift")
+            outcome["rung"] = "shift"
+            self._plan_valid -= 1
+            return self.spec.limits.project(self.U[: self.nu])
+        self._count("hover")
+        self._count("hover_fallbacks")
+        outcome["rung"] = "hover"
+        self.U = np.tile(self.spec.limits.u_hover, self.N)
+        self.lam = np.zeros(self.N)
+        self._plan_valid = 0
+        return self.spec.limits.u_hover.copy()
+
+    def _stats(self, outcome: dict, elapsed: float) -> dict:
+        rung, reason = outcome["rung"], outcome.get("reason", "")
+        if rung in ("shift", "hover"):
+            status = f"fallback_{rung} ({reason})"
+        elif outcome.get("degraded"):
+            status = f"degraded ({reason})"
+        else:
+            status = "ok"
+        res = outcome.get("sqp")
+        c = self.counters
+        stats = {"solver": self.solver, "status": status, "rung": rung, "fallback": rung in ("shift", "hover"),
+                 "degraded": bool(outcome.get("degraded")), "solve_time": elapsed,
+                 "iterations": int(outcome.get("iterations", 0)),
+                 "fallbacks": c["fallbacks"], "hover_fallbacks": c["hover_fallbacks"], "slow": c["slow"],
+                 "degraded_steps": c["degraded"], "escalations": c["ipopt"],
+                 "fallbacks_total": self.counters_total["fallbacks"]}
+        if res is not None:
+            stats.update(cost_shift=res.merit_start, merit=res.merit, speed_excess=res.speed_excess,
+                         alpha=res.alpha, step_inf=res.step_inf, ratio=res.ratio, soft_qps=res.soft_qps)
+        stats["cost"] = (outcome.get("ipopt_cost", float("nan")) if rung == "ipopt"
+                         else res.cost if res is not None and rung in ("rti", "sqp") else float("nan"))
+        return stats
+
+    def _advance(self) -> None:
+        """Warm start for the next step: shift plan, multipliers and the IPOPT iterate by one stage."""
+        nu = self.nu
+        self.U = np.concatenate([self.U[nu:], self.U[-nu:]])
+        self.lam = np.concatenate([self.lam[1:], self.lam[-1:]])
+        if self._ipopt is not None and (self._ipopt_warm or self._rti is None):
+            self._ipopt.shift(self.U)
