@@ -13,8 +13,14 @@ env's normalised action (``formation_env.actions.input_to_action``, float32, sha
 * leader: chi_LF_i = d_LF_i beta_LF_i for visible followers (mask for the others), the reference preview
   v_hat_L(k..k+N) from its observation (``v_hat_L`` and ``v_hat_preview``).
 
-``policy.last_stats``: ``solve_time`` [s], ``iterations``, ``status``, ``cost``, ``fallback`` (bool) and the
-running counts ``fallbacks`` / ``hover_fallbacks``; ``policy.build_info`` reports the first build (compile) time.
+``policy.last_stats``: the solver's statistics (``solver.OcpSolver``): ``status`` (``"ok"`` only for a plan that
+passed its check), ``rung``, ``solve_time`` [s], ``iterations``, ``cost``, ``fallback`` / ``degraded`` (bool) and the
+episode counts ``fallbacks`` / ``hover_fallbacks`` (reset with the policy; ``fallbacks_total`` is cumulative);
+``policy.build_info`` reports the first build (compile) time.
+
+An observation with a non-finite entry in a field the policy reads is not solved on: the step falls back (the
+shifted plan, else hover) with status ``fallback_shift (non_finite_observation: <fields>)``, and nothing of it is
+stored (the follower's dead-reckoning memory keeps its last finite values).
 """
 
 from __future__ import annotations
@@ -24,19 +30,21 @@ import numpy as np
 from baselines.nmpc.follower import FollowerNmpc
 from baselines.nmpc.leader import DEFAULT_ALPHA, LeaderNmpc
 from baselines.nmpc.ocp import SolverOptions
+from formation_env.actions import input_to_action
+from formation_env.dynamics import rotation_matrix
 
 # "fast": the compiled SQP-RTI where a C compiler exists, else CasADi + IPOPT (with a warning). "rti" forces the
 # RTI, which without a compiler runs in CasADi's virtual machine (~8 ms per follower solve, still faster than IPOPT).
 SOLVER_ALIASES = {"fast": "auto", "auto": "auto", "rti": "rti", "ipopt": "ipopt"}
 
 
-def _rotation(q: np.ndarray) -> np.ndarray:
-    qx, qy, qz, qw = q
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
-    ])
+CHI_HAT_TOLERANCE = 1e-5
+"""[m] chi_hat_LF in the (float32) observation equal to the controller's within this needs no rebuild."""
+
+
+def _non_finite_fields(layout, obs: np.ndarray, names) -> list[str]:
+    """The fields among ``names`` with a non-finite entry in ``obs``."""
+    return [name for name in names if not np.all(np.isfinite(layout.get(obs, name)))]
 
 
 def _own_state(layout, obs: np.ndarray) -> np.ndarray:
@@ -66,8 +74,6 @@ class _PolicyBase:
         return self.controller.solver.build_info
 
     def _action(self, u: np.ndarray) -> np.ndarray:
-        from formation_env.actions import input_to_action
-
         return input_to_action(u, self.params).astype(np.float32).reshape(4)
 
 
@@ -86,9 +92,14 @@ class FollowerPolicy(_PolicyBase):
         self._chi = None  # last measured / dead-reckoned chi_FL
         self._prev = None  # (R, v_F, v_L) of the previous step, for dead reckoning
 
+    FIELDS = ("v", "q", "omega", "w_v_L", "w_v_hat_L", "visible_L", "d_FL", "beta_FL")
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         lay = self.layout
         obs = np.asarray(obs, dtype=np.float64)
+        bad = _non_finite_fields(lay, obs, self.FIELDS)
+        if bad:
+            return self._action(self.controller.solver.fallback(f"non_finite_observation: {', '.join(bad)}"))
         xi = _own_state(lay, obs)
         v_l = np.asarray(lay.get(obs, "w_v_L"), dtype=float)
         v_hat = np.asarray(lay.get(obs, "w_v_hat_L"), dtype=float)
@@ -98,7 +109,7 @@ class FollowerPolicy(_PolicyBase):
             r_prev, v_f_prev, v_l_prev = self._prev
             self._chi = self._chi + self.delta * r_prev.T @ (v_l_prev - v_f_prev)  # eq. 18 (with delta)
         chi = self.chi_hat.copy() if self._chi is None else self._chi
-        self._prev = (_rotation(xi[6:10]), xi[3:6].copy(), v_l)
+        self._prev = (rotation_matrix(xi[6:10]), xi[3:6].copy(), v_l)
         u = self.controller.solve(xi, chi, v_l, v_hat)
         return self._action(u)
 
@@ -114,9 +125,14 @@ class LeaderPolicy(_PolicyBase):
         self._weights, self._alpha, self._options = weights, alpha, options
         self._follower_v_max = follower_v_max
         self._delta = delta
+        self._fields = ("v", "q", "omega", "v_hat_L", "v_hat_preview",
+                        *(f"{name}{i + 1}" for i in range(self.m)
+                          for name in ("visible_F", "d_LF", "beta_LF", "chi_hat_LF")))
 
     def _ensure(self, chi_hat: np.ndarray) -> None:
-        if self.controller is None or not np.array_equal(chi_hat, self.controller.chi_hat):
+        """(Re)build the controller when the desired offsets differ from its own (beyond float32 rounding)."""
+        if self.controller is None or not np.allclose(chi_hat, self.controller.chi_hat, rtol=0.0,
+                                                       atol=CHI_HAT_TOLERANCE):
             # chi_hat_LF only enters the initial error (eq. 14): the compiled problem is shared (cached by hash)
             self.controller = LeaderNmpc(self.params, chi_hat, self._follower_v_max, self._weights, self._alpha,
                                          self._delta, self.horizon, self._options)
@@ -128,6 +144,9 @@ class LeaderPolicy(_PolicyBase):
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         lay = self.layout
         obs = np.asarray(obs, dtype=np.float64)
+        bad = _non_finite_fields(lay, obs, self._fields)
+        if bad:
+            return self._action(self.controller.solver.fallback(f"non_finite_observation: {', '.join(bad)}"))
         xi = _own_state(lay, obs)
         m = self.m
         chi = np.zeros((m, 3))

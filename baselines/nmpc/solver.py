@@ -91,12 +91,15 @@ class OcpSolver:
         self.counters[name] += 1
         self.counters_total[name] += 1
 
-    def _ipopt_rung(self) -> IpoptNlp:
-        if self._ipopt is None:  # built on the first escalation (about 1 s), reported in build_info
-            t0 = time.perf_counter()
-            self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit)
-            self.build_info["ipopt_build_time"] = time.perf_counter() - t0
-        return self._ipopt
+    def _ipopt_rung(self) -> tuple[IpoptNlp, float]:
+        """The IPOPT NLP and the time spent building it now (built on the first escalation, about 1 s)."""
+        if self._ipopt is not None:
+            return self._ipopt, 0.0
+        t0 = time.perf_counter()
+        self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit)
+        build = time.perf_counter() - t0
+        self.build_info["ipopt_build_time"] = build
+        return self._ipopt, build
 
     # ------------------------------------------------------------------------------------------------ solve
     def solve(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -113,7 +116,8 @@ class OcpSolver:
                 outcome = self._climb(z0, p, P, t0)
             except RuntimeError as err:  # casadi raises RuntimeError on evaluation errors
                 outcome = {"rung": "fallback", "reason": f"error: {err}"[:200]}
-        elapsed = time.perf_counter() - t0
+        # a first escalation builds IPOPT (about 1 s, once): reported in build_info, not as solve time
+        elapsed = time.perf_counter() - t0 - outcome.pop("build_time", 0.0)
         limit = self.options.time_limit
         if outcome["rung"] != "fallback" and limit is not None and elapsed > limit:
             self._count("slow")
@@ -127,8 +131,9 @@ class OcpSolver:
         """A control step without a solve (e.g. the caller found its observation unusable): the shifted plan or
         hover, counted and reported like any other fallback."""
         self._count("solves")
-        u = self._apply({"rung": "fallback", "reason": reason})
-        self.last_stats = self._stats({"rung": "fallback", "reason": reason}, 0.0)
+        outcome = {"rung": "fallback", "reason": reason}
+        u = self._apply(outcome)
+        self.last_stats = self._stats(outcome, 0.0)
         self._advance()
         return u
 
@@ -149,14 +154,15 @@ class OcpSolver:
             outcome = self._try_ipopt(z0, p, P, base)
             if outcome["rung"] == "ipopt":
                 return outcome
-            base["reason"] = outcome["reason"]
+            base.update(reason=outcome["reason"], build_time=outcome["build_time"], iterations=outcome["iterations"])
         self._ipopt_warm = False
-        if res is not None and res.merit <= res.merit_start:  # improves on the shifted plan: apply, degraded
+        if res is not None and res.merit < res.merit_start:  # improves on the shifted plan: apply, degraded
             return {**base, "rung": "sqp", "degraded": True, "U": res.U, "lam": res.lam}
         return {**base, "rung": "fallback"}
 
     def _try_ipopt(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, base: dict) -> dict:
-        nlp = self._ipopt_rung()
+        nlp, build = self._ipopt_rung()
+        base = {**base, "build_time": build}
         guess = self.U if base.get("sqp") is None else base["sqp"].U
         if self._rti is not None and not self._ipopt_warm:
             nlp.reset()  # its stored solution is stale: start from the SQP's plan
@@ -203,16 +209,20 @@ class OcpSolver:
             status = f"fallback_{rung} ({reason})"
         elif outcome.get("degraded"):
             status = f"degraded ({reason})"
-        else:
+        elif rung in ("rti", "sqp", "ipopt"):
             status = "ok"
+        else:  # pragma: no cover - _apply resolves every fallback to shift or hover
+            raise AssertionError(f"unresolved rung {rung!r}")
         res = outcome.get("sqp")
+        if rung == "ipopt" and reason:
+            reason = f"escalated: {reason}"
         c = self.counters
         stats = {"solver": self.solver, "status": status, "rung": rung, "fallback": rung in ("shift", "hover"),
                  "degraded": bool(outcome.get("degraded")), "solve_time": elapsed,
                  "iterations": int(outcome.get("iterations", 0)),
                  "fallbacks": c["fallbacks"], "hover_fallbacks": c["hover_fallbacks"], "slow": c["slow"],
                  "degraded_steps": c["degraded"], "escalations": c["ipopt"],
-                 "fallbacks_total": self.counters_total["fallbacks"]}
+                 "fallbacks_total": self.counters_total["fallbacks"], "detail": reason}
         if res is not None:
             stats.update(cost_shift=res.merit_start, merit=res.merit, speed_excess=res.speed_excess,
                          alpha=res.alpha, step_inf=res.step_inf, ratio=res.ratio, soft_qps=res.soft_qps)
