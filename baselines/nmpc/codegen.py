@@ -2,6 +2,14 @@
 
 The cache folder is ``$FORMATION_ENV_CACHE/nmpc`` or ``~/.cache/formation_env/nmpc``. Libraries are named by the
 SHA-256 of their source, compiler and flags, so a changed problem gives a new build.
+
+Each library ``name.so`` comes with a record ``name.so.sha256`` (its SHA-256 and size in bytes). A cached library is
+loaded only when its header is that of a shared library and its size and SHA-256 match the record; otherwise it is
+rebuilt, with a warning naming the file (a truncated library would crash the process with SIGBUS when loaded, and
+any other broken one would silently leave the solver in CasADi's virtual machine). Both files are written to a
+temporary file in the cache folder first and then renamed over the final name, the record after the library, so a
+reader never sees a half-written file. A cache folder that is not writable is still read; what it lacks is built in a
+temporary folder of this process, loaded, and removed again.
 """
 
 from __future__ import annotations
@@ -14,11 +22,20 @@ import subprocess
 import tempfile
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import casadi as ca
 
 _FUNCTION_CACHE: dict[str, ca.Function] = {}
+
+_Loaded = TypeVar("_Loaded")
+# first bytes of a shared library: ELF (Linux), Mach-O 32/64 bit in either byte order and universal (macOS)
+_LIBRARY_MAGIC = (b"\x7fELF", b"\xfe\xed\xfa\xce", b"\xce\xfa\xed\xfe", b"\xfe\xed\xfa\xcf", b"\xcf\xfa\xed\xfe",
+                  b"\xca\xfe\xba\xbe")
+_RECORD_SUFFIX = ".sha256"
+_STALE_AFTER = 3600.0  # s: temporary files in the cache folder older than this were left by a killed build
 
 
 def cache_dir() -> Path:
@@ -47,13 +64,15 @@ def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Fun
     """Return ``fun`` as compiled C, loaded with ``casadi.external``; cached on disk and in memory.
 
     The cache key is the SHA-256 of the generated C source, the compiler flags and the CasADi version, so any
-    change of the problem (parameters, weights, horizon, options baked into the code) gives a new build.
-    Raises ``RuntimeError`` when no compiler is available or the build fails.
+    change of the problem (parameters, weights, horizon, options baked into the code) gives a new build. A cached
+    library that fails validation or loading is rebuilt, with a warning. ``build_info`` receives ``cached``
+    ("memory", "disk" or "no"), ``build_time`` (s) and ``library`` (its path).
+    Raises ``RuntimeError`` when no compiler is available, the build fails or the built library cannot be loaded.
     """
     cc = find_compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set $CC or install gcc)")
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory(prefix="formation_env_nmpc_") as tmp:
         cname = f"{fun.name()}.c"
         gen = ca.CodeGenerator(cname)
         gen.add(fun)
@@ -64,22 +83,15 @@ def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Fun
             if build_info is not None:
                 build_info.update(cached="memory", build_time=0.0)
             return _FUNCTION_CACHE[key]
-        folder = _writable_cache()
-        lib = folder / f"{fun.name()}_{key}.so"
         t0 = time.perf_counter()
-        cached = "disk"
-        if not lib.exists():
-            cached = "no"
-            tmp_lib = Path(tmp, lib.name)
-            proc = subprocess.run([cc, *CFLAGS, "-o", str(tmp_lib), str(Path(tmp, cname)), "-lm"],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise RuntimeError(f"compiling {cname} failed: {proc.stderr[-2000:]}")
-            # atomic move so that concurrent builders never load a half-written library
-            staged = folder / f".{lib.name}.{os.getpid()}"
-            shutil.copyfile(tmp_lib, staged)
-            os.replace(staged, lib)
-    ext = ca.external(fun.name(), str(lib))
+
+        def build(out: Path) -> None:
+            _run_compiler([cc, *CFLAGS, "-o", str(out), cname, "-lm"], cwd=tmp, what=cname)
+
+        def load(path: Path) -> ca.Function:
+            return ca.external(fun.name(), str(path))
+
+        ext, cached, lib = _cached_library(f"{fun.name()}_{key}.so", build, load)
     if build_info is not None:
         build_info.update(cached=cached, build_time=time.perf_counter() - t0, library=str(lib))
     _FUNCTION_CACHE[key] = ext
@@ -116,52 +128,180 @@ void gn_hessian(int nr, int nc, int n, const double* J, const double* r, const i
   }
 }
 """
-
 _KERNEL = None
 
 
 def gn_kernel(build_info: dict | None = None):
-    """The compiled ``gn_hessian`` C kernel (ctypes), cached on disk like the generated code; None on failure."""
+    """The compiled ``gn_hessian`` C kernel (ctypes), cached on disk like the generated code.
+
+    Returns None, with a warning, when the kernel cannot be built or loaded (the caller then forms the Gauss-Newton
+    Hessian with numpy); also None, silently, when there is no C compiler. ``build_info`` receives
+    ``kernel_cached`` ("memory", "disk" or "no") and ``kernel_library`` (its path).
+    """
     global _KERNEL
     if _KERNEL is not None:
+        if build_info is not None:
+            build_info["kernel_cached"] = "memory"
         return _KERNEL
     cc = find_compiler()
     if cc is None:
         return None
     key = hashlib.sha256((GN_KERNEL_SOURCE + cc + " ".join(KERNEL_CFLAGS)).encode()).hexdigest()[:20]
-    folder = _writable_cache()
-    lib = folder / f"gn_kernel_{key}.so"
-    if not lib.exists():
-        with tempfile.TemporaryDirectory() as tmp:
-            src = Path(tmp, "gn_kernel.c")
-            src.write_text(GN_KERNEL_SOURCE)
-            out = Path(tmp, lib.name)
-            proc = subprocess.run([cc, *KERNEL_CFLAGS, "-o", str(out), str(src)], capture_output=True, text=True)
-            if proc.returncode != 0:
-                warnings.warn(f"compiling the Gauss-Newton kernel failed, using numpy: {proc.stderr[-500:]}",
-                              stacklevel=3)
-                return None
-            staged = folder / f".{lib.name}.{os.getpid()}"
-            shutil.copyfile(out, staged)
-            os.replace(staged, lib)
-    dll = ctypes.CDLL(str(lib))
-    fun = dll.gn_hessian
-    fun.restype = None
-    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-    fun.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ip, dp, ip, dp, dp]
+
+    def build(out: Path) -> None:
+        Path(out.parent, "gn_kernel.c").write_text(GN_KERNEL_SOURCE)
+        _run_compiler([cc, *KERNEL_CFLAGS, "-o", out.name, "gn_kernel.c"], cwd=out.parent, what="gn_kernel.c")
+
+    try:
+        fun, cached, lib = _cached_library(f"gn_kernel_{key}.so", build, _load_kernel)
+    except RuntimeError as err:
+        warnings.warn(f"the Gauss-Newton kernel is not available, using numpy: {err}", stacklevel=2)
+        return None
+    if build_info is not None:
+        build_info.update(kernel_cached=cached, kernel_library=str(lib))
     _KERNEL = fun
     return fun
 
 
-def _writable_cache() -> Path:
-    folder = cache_dir()
+def _load_kernel(path: Path):
+    try:
+        fun = ctypes.CDLL(str(path)).gn_hessian
+    except AttributeError as err:  # a library without the symbol
+        raise OSError(f"{path} has no gn_hessian: {err}") from err
+    fun.restype = None
+    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    fun.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ip, dp, ip, dp, dp]
+    return fun
+
+
+# ------------------------------------------------------------------------------------------------------ the cache
+def _cached_library(name: str, build: Callable[[Path], None],
+                    load: Callable[[Path], _Loaded]) -> tuple[_Loaded, str, Path]:
+    """Load library ``name`` from the cache folder, or build it; returns (loaded, "disk" or "no", path loaded).
+
+    ``build(out)`` writes the library to ``out`` (in a private temporary folder) or raises ``RuntimeError``. A cached
+    library is loaded only after ``_library_problem`` found nothing wrong; a broken one is rebuilt with a warning.
+    The build is installed atomically in the cache folder; when that folder is not writable, it is loaded from the
+    private folder, which is removed before returning (the loaded mapping stays valid). Raises ``RuntimeError``.
+    """
+    lib = cache_dir() / name
+    problem = _library_problem(lib)
+    if problem is None:
+        try:
+            return load(lib), "disk", lib
+        except (OSError, RuntimeError) as err:
+            problem = f"it could not be loaded: {err}"
+    if problem != "missing":
+        warnings.warn(f"cached library {lib} is broken ({problem}); rebuilding it", stacklevel=3)
+    with tempfile.TemporaryDirectory(prefix="formation_env_nmpc_") as tmp:
+        built = Path(tmp, name)
+        try:
+            build(built)
+        except OSError as err:
+            raise RuntimeError(f"building {name} failed: {err}") from err
+        if not _has_library_magic(built):
+            raise RuntimeError(f"the compiler wrote {built.name}, which is not a shared library")
+        failure = _install(built, lib)
+        target = built if failure else lib
+        if failure:
+            warnings.warn(f"cache folder {lib.parent} is not writable ({failure}): {name} was built for this process "
+                          "only", stacklevel=3)
+        try:
+            return load(target), "no", target
+        except (OSError, RuntimeError) as err:
+            raise RuntimeError(f"the freshly built {target} could not be loaded: {err}") from err
+
+
+def _library_problem(lib: Path) -> str | None:
+    """What is wrong with cached library ``lib``: None when it is valid, "missing" when absent, else the reason.
+
+    Valid means: a shared-library header and the size and SHA-256 stored in its record ``lib.sha256``.
+    """
+    try:
+        with open(lib, "rb") as file:
+            size = os.fstat(file.fileno()).st_size
+            record = _read_record(lib)
+            if record is None:
+                return f"no readable record {lib.name}{_RECORD_SUFFIX} (an older version or an interrupted build)"
+            if size != record[1]:
+                return f"{size} bytes where {record[1]} were written"
+            if file.read(4) not in _LIBRARY_MAGIC:
+                return "not a shared library"
+            file.seek(0)
+            if hashlib.file_digest(file, "sha256").hexdigest() != record[0]:
+                return "its SHA-256 differs from the one recorded when it was written"
+    except FileNotFoundError:
+        return "missing"
+    except OSError as err:
+        return f"it cannot be read: {err}"
+    return None
+
+
+def _read_record(lib: Path) -> tuple[str, int] | None:
+    try:
+        digest, size = Path(str(lib) + _RECORD_SUFFIX).read_text().split()
+        return digest, int(size)
+    except (OSError, ValueError):
+        return None
+
+
+def _has_library_magic(path: Path) -> bool:
+    try:
+        with open(path, "rb") as file:
+            return file.read(4) in _LIBRARY_MAGIC
+    except OSError:  # the compiler reported success but wrote nothing
+        return False
+
+
+def _run_compiler(command: list[str], cwd: str | Path, what: str) -> None:
+    """Run the compiler in ``cwd`` (relative source names keep the output independent of the temporary folder)."""
+    try:
+        proc = subprocess.run(command, cwd=cwd, capture_output=True, text=True)
+    except OSError as err:
+        raise RuntimeError(f"compiling {what} failed: {err}") from err
+    if proc.returncode != 0:
+        raise RuntimeError(f"compiling {what} failed: {proc.stderr[-2000:]}")
+
+
+def _install(built: Path, lib: Path) -> str | None:
+    """Copy ``built`` to ``lib``, then write its record, each atomically; None on success, else why it failed."""
+    folder = lib.parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".write-test-{os.getpid()}"
-        probe.touch()
-        probe.unlink()
-    except OSError:  # read-only home: cache for this process only
-        folder = Path(tempfile.mkdtemp(prefix="formation_env_nmpc_"))
-    return folder
+    except OSError as err:
+        return str(err)
+    _remove_stale_temporaries(folder)
+    data = built.read_bytes()
+    record = f"{hashlib.sha256(data).hexdigest()} {len(data)}\n".encode()
+    try:
+        _write_atomically(lib, data)
+        _write_atomically(Path(str(lib) + _RECORD_SUFFIX), record)
+    except OSError as err:
+        return str(err)
+    return None
 
 
+def _write_atomically(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file next to ``path``, then rename it over ``path``; never leaves the temporary."""
+    staged = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
+    try:
+        fd = os.open(staged, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the usual mode (umask applies)
+        with os.fdopen(fd, "wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(staged, path)
+    except BaseException:
+        staged.unlink(missing_ok=True)
+        raise
+
+
+def _remove_stale_temporaries(folder: Path) -> None:
+    """Remove temporary files (names starting with a dot) that killed builds left in the cache folder."""
+    now = time.time()
+    for path in folder.glob(".*"):
+        try:
+            if path.is_file() and now - path.stat().st_mtime > _STALE_AFTER:
+                path.unlink()
+        except OSError:
+            pass
