@@ -1,7 +1,6 @@
 """NMPC reference policies (issue 3): convergence, fallbacks, locality, and the fast solver against IPOPT."""
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ from baselines.nmpc import (  # noqa: E402
     LeaderNmpc,
     NmpcWeights,
     SolverOptions,
+    codegen,
     make_policies,
     ocp,  # noqa: E402
 )
@@ -130,13 +130,15 @@ def test_failed_ipopt_solve_is_reported_and_safe():
     assert "Maximum_Iterations" in ctrl.last_stats["status"]
 
 
-def test_compiled_code_is_cached():
-    FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
-    t0 = time.perf_counter()
+def test_compiled_code_is_cached(monkeypatch):
+    first = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
+    if not first.solver.compiled:
+        pytest.skip("no C compiler: nothing is compiled, so nothing is cached")
     again = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
-    assert time.perf_counter() - t0 < 2.0
-    if again.solver.compiled:
-        assert again.solver.build_info["cached"] in ("memory", "disk")
+    assert again.solver.build_info["cached"] == "memory"
+    monkeypatch.setattr(codegen, "_FUNCTION_CACHE", {})  # a new process: the library comes from the disk cache
+    from_disk = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
+    assert from_disk.solver.build_info["cached"] == "disk"
 
 
 def test_no_compiler_falls_back(monkeypatch):
