@@ -274,11 +274,28 @@ def test_nmpc_stage_cost_equals_env_stage_cost():
         stage_costs(states, u, np.tile(hover, (m + 1, 1)), np.tile(scale, (m + 1, 1)), np.full(m + 1, PARAMS.v_max),
                     v_hat, chi_hat_FL, chi_LF, chi_FL, np.ones(m, dtype=np.bool_), weights.packed(), cost, *info)
         z_lead = np.concatenate([states[0], (-chi_hat_FL - chi_LF).ravel()])  # chi_hat_LF = -chi_hat_FL
-        p_lead = np.concatenate([np.ones(m), np.full(m, PARAMS.v_max)])
+        p_lead = np.concatenate([np.ones(m), np.full(m, PARAMS.v_max), -chi_hat_FL.ravel()])
         r = np.asarray(lead.residual(z_lead, u[0], p_lead, v_hat)).ravel()
         assert r @ r == pytest.approx(cost[0], rel=1e-10, abs=1e-12)
         for i in range(m):
             z_f = np.concatenate([states[i + 1], chi_hat_FL[i] - chi_FL[i]])
-            r = np.asarray(fol.residual(z_f, u[i + 1], np.concatenate([rng.normal(size=3), v_hat]),
+            r = np.asarray(fol.residual(z_f, u[i + 1], np.concatenate([rng.normal(size=3), v_hat, chi_hat_FL[i]]),
                                         ca.DM.zeros(0, 1))).ravel()
             assert r @ r == pytest.approx(cost[i + 1], rel=1e-10, abs=1e-12)
+
+
+def test_connectivity_constraint_is_soft_and_on_by_default():
+    from baselines.nmpc.weights import CONNECTIVITY_MARGIN, CONNECTIVITY_WEIGHT, connectivity_residual
+
+    chi = ca.SX.sym("chi", 3)
+    f = ca.Function("c", [chi], [connectivity_residual(chi, 1.4)])
+    assert float(f([0.0, 1.2, 0.0])) == 0.0  # inside the bound: no cost, no gradient
+    assert float(f([0.0, 1.5, 0.1])) == pytest.approx(np.sqrt(CONNECTIVITY_WEIGHT) * (np.hypot(1.5, 0.1) - 1.4))
+    env = formation_env.parallel_env("paper-2", max_cycles=5)
+    pols = make_policies(env)
+    radius = env.unwrapped.scenario.sensing_radius - CONNECTIVITY_MARGIN
+    assert pols["follower_1"].controller.connectivity_radius == pytest.approx(radius)
+    assert pols["leader"].controller.connectivity_radius == pytest.approx(radius)
+    assert make_policies(env, connectivity_margin=None)["leader"].controller.connectivity_radius is None
+    with pytest.raises(ValueError, match="connectivity_margin"):
+        make_policies(env, connectivity_margin=2.0)

@@ -21,6 +21,8 @@ subject to the dynamics (eq. 2), u in U (eq. 4) and ||v|| <= v_max (eq. 3, softe
   constant over the horizon (section 5: v_hat_F(k|k+n) = v_hat_F(k)).
 * e_R = 1/2 tr(I - R_hat^T R) with R_hat = I (eq. 9b, Lee et al. 2010); e_u = (u - u_hover) / u_scale
   (dimensionless, the env's ``rewards.input_error``).
+* connectivity (section 2's claim, not a term of the paper's OCP): optionally ||chi_FL(k+n)|| <= r - margin on
+  every predicted stage, softened (``weights.connectivity_residual``); ``make_policies`` turns it on.
 
 Old messages: with message age a > 0 the follower uses the last w_L it received; its leader velocity v_L(k - a)
 and reference v_hat_L(k - a) are then held constant from that message over the horizon (the paper's
@@ -43,16 +45,20 @@ from baselines.nmpc.model import (
 )
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
 from baselines.nmpc.solver import OcpSolver
-from baselines.nmpc.weights import NmpcWeights, resolve_weights, sqrt_weight
+from baselines.nmpc.weights import NmpcWeights, connectivity_residual, resolve_weights, sqrt_weight
 
 
 def follower_spec(params, weights: NmpcWeights, delta: float = 0.05, horizon: int = 20,
-                  substeps: int = RK4_SUBSTEPS) -> OcpSpec:
-    """The follower OCP (eqs. 16-18). z = [xi (13), e_FL (3)], p = [v_L (3), v_hat_L (3)] inertial."""
+                  substeps: int = RK4_SUBSTEPS, connectivity_radius: float | None = None) -> OcpSpec:
+    """The follower OCP (eqs. 16-18). z = [xi (13), e_FL (3)], p = [v_L (3), v_hat_L (3) inertial, chi_hat_FL (3)].
+
+    ``connectivity_radius``: if given, the soft connectivity constraint ||chi_FL|| <= radius on every predicted
+    stage (``connectivity_residual``); None leaves it out.
+    """
     limits = InputLimits.from_params(params)
     z = ca.SX.sym("z", STATE_DIM + 3)
     u = ca.SX.sym("u", INPUT_DIM)
-    p = ca.SX.sym("p", 6)
+    p = ca.SX.sym("p", 9)
     pk = ca.SX.sym("pk", 0)
     xi, e = z[:STATE_DIM], z[STATE_DIM:]
     v, q = xi[3:6], xi[6:10]
@@ -70,10 +76,12 @@ def follower_spec(params, weights: NmpcWeights, delta: float = 0.05, horizon: in
         sqrt_weight(weights, "q_R") * e_u,  # 17a, input part
         np.sqrt(weights.q_A) * attitude_error(q),  # 17c
     )
+    if connectivity_radius is not None:
+        r = ca.vertcat(r, connectivity_residual(p[6:9] - e, connectivity_radius))  # chi_FL = chi_hat_FL - e_FL
     residual = ca.Function("follower_r", [z, u, p, pk], [r])
     terminal = ca.Function("follower_rN", [z, p, pk], [sqrt_weight(weights, "q_N") * e_v])  # 17d
-    key = f"follower_N{horizon}"
-    return OcpSpec(key, STATE_DIM + 3, 6, 0, horizon, dynamics, residual, terminal, limits, float(params.v_max))
+    key = f"follower_N{horizon}" + ("" if connectivity_radius is None else "_conn")
+    return OcpSpec(key, STATE_DIM + 3, 9, 0, horizon, dynamics, residual, terminal, limits, float(params.v_max))
 
 
 class FollowerNmpc:
@@ -85,16 +93,19 @@ class FollowerNmpc:
         weights: env ``CostWeights`` or None (the env's defaults).
         delta, horizon: sampling time [s] and N (section 5: 0.05 s, 20).
         options: ``SolverOptions`` (solver="rti" | "ipopt" | "auto", ...).
+        connectivity_radius: soft bound on ||chi_FL|| [m] (the sensing radius less a margin), None: off.
     """
 
     def __init__(self, params, chi_hat_FL, weights=None, delta: float = 0.05, horizon: int = 20,
-                 options: SolverOptions | None = None, substeps: int = RK4_SUBSTEPS):
+                 options: SolverOptions | None = None, substeps: int = RK4_SUBSTEPS,
+                 connectivity_radius: float | None = None):
         self.params = params
         self.chi_hat = np.asarray(chi_hat_FL, dtype=float).reshape(3)
         self.weights = resolve_weights(weights)
         self.delta = float(delta)
         self.horizon = int(horizon)
-        self.spec = follower_spec(params, self.weights, delta, horizon, substeps)
+        self.connectivity_radius = connectivity_radius
+        self.spec = follower_spec(params, self.weights, delta, horizon, substeps, connectivity_radius)
         self.solver = OcpSolver(self.spec, options)
 
     def reset(self) -> None:
@@ -109,7 +120,8 @@ class FollowerNmpc:
         leader's velocity v_L and reference v_hat_L (inertial) from the last broadcast w_L (eq. 8)."""
         e0 = self.chi_hat - np.asarray(chi_FL, dtype=float).reshape(3)  # eq. 9b
         z0 = np.concatenate([np.asarray(xi, dtype=float).reshape(STATE_DIM), e0])
-        p = np.concatenate([np.asarray(v_L, dtype=float).reshape(3), np.asarray(v_hat_L, dtype=float).reshape(3)])
+        p = np.concatenate([np.asarray(v_L, dtype=float).reshape(3), np.asarray(v_hat_L, dtype=float).reshape(3),
+                            self.chi_hat])
         return self.solver.solve(z0, p, np.zeros((0, self.horizon + 1)))
 
     @property

@@ -28,6 +28,8 @@ subject to the dynamics (eq. 2), u in U (eq. 4) and ||v|| <= v_max (eq. 3, softe
   linearisation there flips direction every iteration (diverging closed loop). The smoothing changes the predicted
   closing speed by at most eps = 10 % of v_max at rest and by < 1 % above 0.07 m/s.
 * a follower outside the sensing radius drops out of N_L for that solve through a 0/1 mask parameter (no rebuild).
+* connectivity (section 2's claim, not a term of the paper's OCP): optionally ||chi_LF_i(k+n)|| <= r - margin for
+  every visible follower on every predicted stage, softened (``weights.connectivity_residual``).
 
 The desired attitude is R_hat = I (section 5).
 
@@ -46,7 +48,7 @@ import numpy as np
 from baselines.nmpc.model import INPUT_DIM, RK4_SUBSTEPS, STATE_DIM, InputLimits, attitude_error, discrete_step
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
 from baselines.nmpc.solver import OcpSolver
-from baselines.nmpc.weights import NmpcWeights, resolve_weights, sqrt_weight
+from baselines.nmpc.weights import NmpcWeights, connectivity_residual, resolve_weights, sqrt_weight
 
 DEFAULT_ALPHA = 0.5  # [1/m], eq. 13; see the module docstring for the choice
 _EPS = 1e-9
@@ -54,13 +56,19 @@ SPEED_SMOOTHING = 0.01  # [m/s] ||v_L|| ~ sqrt(||v_L||^2 + eps^2) in eq. 13 (smo
 
 
 def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = DEFAULT_ALPHA,
-                delta: float = 0.05, horizon: int = 20, substeps: int = RK4_SUBSTEPS) -> OcpSpec:
-    """The leader OCP (eqs. 11-15). z = [xi (13), e_1..e_M (3M)], p = [mask (M), v_max_F (M)], p_k = v_hat (3)."""
+                delta: float = 0.05, horizon: int = 20, substeps: int = RK4_SUBSTEPS,
+                connectivity_radius: float | None = None) -> OcpSpec:
+    """The leader OCP (eqs. 11-15). z = [xi (13), e_1..e_M (3M)], p = [mask (M), v_max_F (M), chi_hat_LF (3M)],
+    p_k = v_hat (3).
+
+    ``connectivity_radius``: if given, the soft constraint ||chi_LF_i|| <= radius on every predicted stage for
+    every visible follower (``connectivity_residual``); None leaves it out.
+    """
     m = int(n_followers)
     limits = InputLimits.from_params(params)
     z = ca.SX.sym("z", STATE_DIM + 3 * m)
     u = ca.SX.sym("u", INPUT_DIM)
-    p = ca.SX.sym("p", 2 * m)
+    p = ca.SX.sym("p", 5 * m)
     pk = ca.SX.sym("v_hat", 3)
     xi = z[:STATE_DIM]
     v, q = xi[3:6], xi[6:10]
@@ -88,10 +96,13 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
         sqrt_weight(weights, "q_R") * e_u,  # 12a, input part
         np.sqrt(weights.q_A) * attitude_error(q),  # 12c
     )
+    if connectivity_radius is not None:  # chi_LF_i = chi_hat_LF_i - e_i, masked by visibility
+        chi = [p[2 * m + 3 * i: 2 * m + 3 * i + 3] - z[STATE_DIM + 3 * i: STATE_DIM + 3 * i + 3] for i in range(m)]
+        r = ca.vertcat(r, *[p[i] * connectivity_residual(chi[i], connectivity_radius) for i in range(m)])
     residual = ca.Function("leader_r", [z, u, p, pk], [r])
     terminal = ca.Function("leader_rN", [z, p, pk], [sqrt_weight(weights, "q_N") * (pk - v)])  # 12d
-    name = f"leader_M{m}_N{horizon}_{weights.leader_error_mode}"
-    return OcpSpec(name, STATE_DIM + 3 * m, 2 * m, 3, horizon, dynamics, residual, terminal, limits,
+    name = f"leader_M{m}_N{horizon}_{weights.leader_error_mode}" + ("" if connectivity_radius is None else "_conn")
+    return OcpSpec(name, STATE_DIM + 3 * m, 5 * m, 3, horizon, dynamics, residual, terminal, limits,
                    float(params.v_max), dynamics_s=dynamics_s, speed_smoothing=SPEED_SMOOTHING)
 
 
@@ -106,11 +117,12 @@ class LeaderNmpc:
         alpha: eq. 13's tuning parameter [1/m].
         delta, horizon: sampling time [s] and N.
         options: ``SolverOptions``.
+        connectivity_radius: soft bound on ||chi_LF_i|| [m] (the sensing radius less a margin), None: off.
     """
 
     def __init__(self, params, chi_hat_LF, follower_v_max=None, weights=None, alpha: float = DEFAULT_ALPHA,
                  delta: float = 0.05, horizon: int = 20, options: SolverOptions | None = None,
-                 substeps: int = RK4_SUBSTEPS):
+                 substeps: int = RK4_SUBSTEPS, connectivity_radius: float | None = None):
         self.params = params
         self.chi_hat = np.asarray(chi_hat_LF, dtype=float).reshape(-1, 3)
         self.m = self.chi_hat.shape[0]
@@ -120,7 +132,9 @@ class LeaderNmpc:
         self.alpha = float(alpha)
         self.delta = float(delta)
         self.horizon = int(horizon)
-        self.spec = leader_spec(params, self.m, self.weights, self.alpha, delta, horizon, substeps)
+        self.connectivity_radius = connectivity_radius
+        self.spec = leader_spec(params, self.m, self.weights, self.alpha, delta, horizon, substeps,
+                                connectivity_radius)
         self.solver = OcpSolver(self.spec, options)
 
     def reset(self) -> None:
@@ -144,7 +158,7 @@ class LeaderNmpc:
         chi = np.asarray(chi_LF, dtype=float).reshape(self.m, 3)
         e0 = np.where(vis[:, None] > 0, self.chi_hat - chi, 0.0)  # eq. 14 per follower
         z0 = np.concatenate([np.asarray(xi, dtype=float).reshape(STATE_DIM), e0.ravel()])
-        p = np.concatenate([vis, self.follower_v_max])
+        p = np.concatenate([vis, self.follower_v_max, self.chi_hat.ravel()])
         P = np.asarray(v_hat, dtype=float).reshape(self.horizon + 1, 3).T
         return self.solver.solve(z0, p, P)
 

@@ -30,6 +30,7 @@ import numpy as np
 from baselines.nmpc.follower import FollowerNmpc
 from baselines.nmpc.leader import DEFAULT_ALPHA, LeaderNmpc
 from baselines.nmpc.ocp import SolverOptions
+from baselines.nmpc.weights import CONNECTIVITY_MARGIN
 from formation_env.actions import input_to_action
 from formation_env.dynamics import rotation_matrix
 
@@ -80,9 +81,11 @@ class _PolicyBase:
 class FollowerPolicy(_PolicyBase):
     """Follower NMPC (eqs. 16-18) acting from a follower observation."""
 
-    def __init__(self, agent, layout, params, chi_hat_FL, delta, horizon, weights=None, options=None):
+    def __init__(self, agent, layout, params, chi_hat_FL, delta, horizon, weights=None, options=None,
+                 connectivity_radius=None):
         super().__init__(agent, layout, params,
-                         FollowerNmpc(params, chi_hat_FL, weights, delta, horizon, options))
+                         FollowerNmpc(params, chi_hat_FL, weights, delta, horizon, options,
+                                      connectivity_radius=connectivity_radius))
         self.chi_hat = np.asarray(chi_hat_FL, dtype=float)
         self.delta = float(delta)
         self.reset()
@@ -118,11 +121,12 @@ class LeaderPolicy(_PolicyBase):
     """Leader NMPC (eqs. 11-15) acting from the leader observation."""
 
     def __init__(self, agent, layout, params, n_followers, follower_v_max, delta, horizon, weights=None,
-                 alpha=DEFAULT_ALPHA, options=None):
+                 alpha=DEFAULT_ALPHA, options=None, connectivity_radius=None):
         self.m = int(n_followers)
         self.horizon = int(horizon)
         super().__init__(agent, layout, params, None)
         self._weights, self._alpha, self._options = weights, alpha, options
+        self._connectivity_radius = connectivity_radius
         self._follower_v_max = follower_v_max
         self._delta = delta
         self._fields = ("v", "q", "omega", "v_hat_L", "v_hat_preview",
@@ -135,7 +139,8 @@ class LeaderPolicy(_PolicyBase):
                                                        atol=CHI_HAT_TOLERANCE):
             # chi_hat_LF only enters the initial error (eq. 14): the compiled problem is shared (cached by hash)
             self.controller = LeaderNmpc(self.params, chi_hat, self._follower_v_max, self._weights, self._alpha,
-                                         self._delta, self.horizon, self._options)
+                                         self._delta, self.horizon, self._options,
+                                         connectivity_radius=self._connectivity_radius)
 
     def reset(self) -> None:
         if self.controller is not None:
@@ -171,7 +176,8 @@ class LeaderPolicy(_PolicyBase):
 
 
 def make_policies(env, solver: str = "fast", weights=None, alpha: float = DEFAULT_ALPHA,
-                  options: SolverOptions | None = None) -> dict:
+                  options: SolverOptions | None = None,
+                  connectivity_margin: float | None = CONNECTIVITY_MARGIN) -> dict:
     """NMPC policies ``{agent: policy}`` for a ``formation_env`` env (parallel, AEC, or wrapped).
 
     Args:
@@ -182,9 +188,17 @@ def make_policies(env, solver: str = "fast", weights=None, alpha: float = DEFAUL
         weights: cost weights (default: the env's own ``CostWeights``, so the NMPC minimises the env's cost).
         alpha: eq. 13's tuning parameter of the leader [1/m].
         options: full ``SolverOptions`` (overrides ``solver``).
+        connectivity_margin: both NMPCs keep every ||chi|| below the sensing radius r less this margin [m], as
+            a soft constraint (``weights.connectivity_residual``); None: no connectivity constraint.
     """
     base = getattr(env, "unwrapped", env)
     scenario = base.scenario
+    radius = None
+    if connectivity_margin is not None:
+        radius = float(scenario.sensing_radius) - float(connectivity_margin)
+        if not (np.isfinite(radius) and radius > 0):
+            raise ValueError(f"connectivity_margin {connectivity_margin!r} leaves no room inside the sensing radius "
+                             f"{scenario.sensing_radius} m")
     if weights is None:
         config = getattr(base, "config", None)
         weights = getattr(config, "cost_weights", None)
@@ -199,10 +213,10 @@ def make_policies(env, solver: str = "fast", weights=None, alpha: float = DEFAUL
         layout = base.observation_layout(agent)
         if index == 0:
             pol = LeaderPolicy(agent, layout, params[0], m, [p.v_max for p in params[1:]], scenario.delta,
-                               scenario.horizon, weights, alpha, options)
+                               scenario.horizon, weights, alpha, options, radius)
             pol._ensure(scenario.chi_hat_LF_array)
         else:
             pol = FollowerPolicy(agent, layout, params[index], scenario.chi_hat_FL_array[index - 1],
-                                 scenario.delta, scenario.horizon, weights, options)
+                                 scenario.delta, scenario.horizon, weights, options, radius)
         policies[agent] = pol
     return policies

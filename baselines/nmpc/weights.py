@@ -14,11 +14,28 @@ t = 2.55 s and paper-5 at 2.9 s, final RMS 0.5 cm. Recommended default: q_A = 10
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 
 from formation_env.rewards import CostWeights
 
 NmpcWeights = CostWeights  # the NMPC's weights are the env's reward weights (one definition)
+
+
+CONNECTIVITY_WEIGHT = 1e3
+"""[1/m^2] weight of the soft connectivity constraint: 10 cm beyond the bound costs 10, as 1 m of formation error
+does with the default q_F = 10."""
+CONNECTIVITY_MARGIN = 0.1
+"""[m] the NMPCs keep ||chi|| below the sensing radius r less this margin (``make_policies``)."""
+_NORM_EPS = 1e-6
+
+
+def connectivity_residual(chi, radius: float):
+    """Soft connectivity constraint ||chi|| <= radius as a least-squares residual (CasADi): sqrt(W) times the
+    excess max(0, ||chi|| - radius) [m]; zero (and flat) inside the bound. The paper claims the followers stay
+    connected (section 2, eq. 5) but neither OCP constrains it; this is that constraint, softened."""
+    norm = ca.sqrt(ca.dot(chi, chi) + _NORM_EPS ** 2)
+    return np.sqrt(CONNECTIVITY_WEIGHT) * ca.fmax(norm - float(radius), 0.0)
 
 
 def resolve_weights(weights: CostWeights | None = None) -> CostWeights:
