@@ -30,6 +30,7 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
+from formation_env.dynamics import _rotation_row
 from formation_env.observations import ObservationLayout
 
 FEATURE_SETS = ("relative", "raw")
@@ -45,19 +46,24 @@ RELATIVE_SIZE = 27
 def _relative_rows(obs: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:
     """The ``relative`` features of each row of ``obs`` into ``out`` (n, 27); ``idx`` = start of each _FIELDS."""
     iv, iq, iw, ich, id_, ib, ivis, ivl, ivr, iage = idx
+    q_unit = np.zeros(4)
+    rot = np.zeros((3, 3))
     for n in range(obs.shape[0]):
         o = obs[n]
         qx, qy, qz, qw = o[iq], o[iq + 1], o[iq + 2], o[iq + 3]
         if qw < 0.0:
             qx, qy, qz, qw = -qx, -qy, -qz, -qw
-        nq = qx * qx + qy * qy + qz * qz + qw * qw
-        s = 2.0 / nq if nq > 0.0 else 0.0
+        nq = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if nq > 0.0:
+            q_unit[0], q_unit[1], q_unit[2], q_unit[3] = qx / nq, qy / nq, qz / nq, qw / nq
+            _rotation_row(q_unit, rot)  # R(q), body -> inertial (the env's one definition)
+        else:  # not a quaternion: identity, as before
+            rot[:] = np.eye(3)
         d = o[id_]
         c0, c1, c2 = d * o[ib], d * o[ib + 1], d * o[ib + 2]  # chi_FL, body frame
-        # R chi (R body -> inertial)
-        r0 = (1 - s * (qy * qy + qz * qz)) * c0 + s * (qx * qy - qz * qw) * c1 + s * (qx * qz + qy * qw) * c2
-        r1 = s * (qx * qy + qz * qw) * c0 + (1 - s * (qx * qx + qz * qz)) * c1 + s * (qy * qz - qx * qw) * c2
-        r2 = s * (qx * qz - qy * qw) * c0 + s * (qy * qz + qx * qw) * c1 + (1 - s * (qx * qx + qy * qy)) * c2
+        r0 = rot[0, 0] * c0 + rot[0, 1] * c1 + rot[0, 2] * c2  # R chi_FL
+        r1 = rot[1, 0] * c0 + rot[1, 1] * c1 + rot[1, 2] * c2
+        r2 = rot[2, 0] * c0 + rot[2, 1] * c1 + rot[2, 2] * c2
         h0, h1, h2 = o[ich], o[ich + 1], o[ich + 2]
         row = out[n]
         row[0] = (h0 - r0) / POS_SCALE
