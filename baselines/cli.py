@@ -119,14 +119,49 @@ def bench_env(seconds: float) -> None:
 
 @bench.command("nmpc")
 @click.option("--steps", default=200, show_default=True, help="Closed-loop steps per controller.")
-@click.option("--quick", is_flag=True, help="Fewer steps and followers (smoke test).")
-def bench_nmpc(steps: int, quick: bool) -> None:
-    """Per-solve times of the fast NMPC and of plain IPOPT in the same run, and the leader's scaling in M."""
+@click.option("--quick", is_flag=True, help="Fewer steps and followers (smoke test); with --sweep: issue 7's starts.")
+@click.option("--sweep", is_flag=True,
+              help="Region-of-attraction sweep: fly a grid of perturbed starts with each solver, print successes.")
+@click.option("--solvers", default="fast,ipopt", show_default=True, help="--sweep: comma-separated solvers.")
+@click.option("--scenario", "scenarios", multiple=True, type=click.Choice(["paper-2", "paper-5"]),
+              help="--sweep: only these scenarios (repeatable; default both, --quick: paper-2).")
+@click.option("--case", "case_filter", default=None, help="--sweep: only cases whose name contains this text.")
+@click.option("--max-time", default=20.0, show_default=True, help="--sweep: episode length [s].")
+@click.option("--early-stop/--no-early-stop", default=True, show_default=True,
+              help="--sweep: stop an episode held in formation for 2 s after t >= 8 s (said in the table header).")
+@click.option("--csv", "csv_path", default=None, type=click.Path(dir_okay=False, path_type=Path),
+              help="--sweep: also write one CSV row per case and solver (flushed as they finish).")
+def bench_nmpc(steps: int, quick: bool, sweep: bool, solvers: str, scenarios: tuple[str, ...],
+               case_filter: str | None, max_time: float, early_stop: bool, csv_path: Path | None) -> None:
+    """Per-solve times of the fast NMPC and of plain IPOPT in the same run, and the leader's scaling in M.
+
+    With --sweep: the region of attraction (issue 7): perturbed starts (attitude, velocity, displacement of the
+    leader and follower F1) flown with each solver; success = no termination and every follower within 5 cm.
+    """
     try:
         from baselines.nmpc.bench import run_nmpc_bench
+        from baselines.nmpc.sweep import EarlyStop, format_report, full_cases, quick_cases, run_sweep
     except ImportError as exc:
         raise click.ClickException(f"bench nmpc needs casadi: pip install 'formation-env[nmpc]' ({exc})") from exc
-    click.echo(run_nmpc_bench(steps=steps, quick=quick))
+    if not sweep:
+        click.echo(run_nmpc_bench(steps=steps, quick=quick, echo=lambda m: click.echo(m, err=True)))
+        return
+    chosen = tuple(s.strip() for s in solvers.split(",") if s.strip())
+    unknown = sorted(set(chosen) - {"fast", "ipopt", "rti"})
+    if unknown or not chosen:
+        raise click.BadParameter(f"unknown solver(s) {unknown or solvers!r}; use fast, ipopt (or rti)",
+                                 param_hint="--solvers")
+    cases = quick_cases(scenarios or ("paper-2",)) if quick else full_cases(scenarios or ("paper-2", "paper-5"))
+    if case_filter:
+        cases = [c for c in cases if case_filter.lower() in c.name.lower()]
+    if not cases:
+        raise click.BadParameter("no case matches --scenario / --case", param_hint="--case")
+    click.echo(f"sweep: {len(cases)} cases x {len(chosen)} solvers", err=True)
+    report = run_sweep(cases, chosen, max_time=max_time, early_stop=EarlyStop() if early_stop else None,
+                       csv_path=csv_path, echo=lambda m: click.echo(m, err=True))
+    click.echo(format_report(report))
+    if csv_path is not None:
+        click.echo(f"wrote {csv_path}")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -5,10 +5,14 @@ comparable even on a noisy machine:
 
 1. paper-2 for ``steps`` control steps with ``solver="fast"`` (SQP-RTI on generated C + DAQP) and with
    ``solver="ipopt"`` (the same OCP, CasADi + IPOPT, default tolerances, warm start from the shifted solution):
-   per-solve wall time of the solver (median, p90, max; ``last_stats["solve_time"]``) and of the whole policy call
+   per-solve wall time of the solver (p50, p99, max; ``last_stats["solve_time"]``) and of the whole policy call
    (observation to action) for the leader and the pooled followers, the solver-time ratio, and the closed-loop
    cost (sum over the episode and agents of the env's stage costs);
-2. the leader's scaling with the number of followers M = 1, 2, 5, 10 (followers on a 1 m ring), fast solver.
+2. the leader's scaling with the number of followers M = 1, 2, 5, 10, 20, 50 (issue 7, section 3; followers on a
+   ring, ``ring_scenario``), fast solver: per-solve p50 / p99 / max, the followers' p50, the steps flown, and the
+   build time of the policies (code generation and C compilation of the leader's problem, which grows with M;
+   "cached" when the compiled library was already on disk). An M whose build fails is reported as failed, never
+   dropped.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from baselines.nmpc.policies import make_policies
 from baselines.rollout import run_episode
 
 TARGETS_MS = {"follower": 1.5, "leader-2": 2.0, "leader-5": 3.0}
+SCALING_M = (1, 2, 5, 10, 20, 50)
 
 
 def _times(traj, agents) -> np.ndarray:
@@ -38,18 +43,26 @@ def _fallbacks(traj, agents) -> int:
 
 
 def _stat(ms: np.ndarray) -> str:
+    """p50 p99 max of solve times [ms]."""
     if ms.size == 0:
-        return "n/a"
-    return f"{np.median(ms):7.3f} {np.percentile(ms, 90):7.3f} {ms.max():7.2f}"
+        return f"{'n/a':>7s} {'n/a':>7s} {'n/a':>7s}"
+    return f"{np.percentile(ms, 50):7.3f} {np.percentile(ms, 99):7.3f} {ms.max():7.2f}"
+
+
+RING_SPACING = 0.8
+"""Arc length between neighbours on the scaling ring [m] (the ring radius grows beyond 1 m for M > 7)."""
 
 
 def ring_scenario(m: int):
-    """M followers on a 1 m ring around the leader (leader's scaling benchmark)."""
-    from formation_env.scenarios import custom_scenario
+    """M followers on a ring around the leader (leader's scaling benchmark): radius max(1 m, M 0.8 m / 2 pi), so
+    neighbours stay 0.8 m apart; sensing radius 1.5 x the ring radius; starts displaced by at most 0.1 m."""
+    from formation_env.scenarios import DisplacedStart, custom_scenario
 
+    radius = max(1.0, m * RING_SPACING / (2 * np.pi))
     ang = 2 * np.pi * np.arange(m) / m + np.pi / 2
-    chi = np.stack([np.cos(ang), np.sin(ang), np.zeros(m)], axis=1).round(6)
-    return custom_scenario(f"ring-{m}", [tuple(c) for c in chi])
+    chi = (radius * np.stack([np.cos(ang), np.sin(ang), np.zeros(m)], axis=1)).round(6)
+    return custom_scenario(f"ring-{m}", [tuple(c) for c in chi], sensing_radius=1.5 * radius,
+                           initial_conditions=DisplacedStart(max_displacement=0.1))
 
 
 def _episode(scenario, solver: str, steps: int, seed: int, env_options: dict, policy_kwargs: dict):
@@ -69,9 +82,9 @@ def run_nmpc_bench(steps: int = 200, quick: bool = False, seed: int = 0, env_opt
     policy_kwargs = dict(policy_kwargs or {})
     if quick:
         steps = min(steps, 40)
-    scaling = scaling if scaling is not None else ((1, 2) if quick else (1, 2, 5, 10))
+    scaling = scaling if scaling is not None else ((1, 2) if quick else SCALING_M)
     lines = [f"NMPC closed-loop benchmark: paper-2, {steps} steps (delta = 0.05 s), seed {seed}; "
-             "per-solve wall time [ms]: median p90 max"]
+             "per-solve wall time [ms]: p50 p99 max"]
     results = {}
     for solver in ("fast", "ipopt") if ipopt else ("fast",):
         traj, build = _episode("paper-2", solver, steps, seed, env_options, policy_kwargs)
@@ -84,8 +97,8 @@ def run_nmpc_bench(steps: int = 200, quick: bool = False, seed: int = 0, env_opt
         }
         if echo:
             echo(f"  {solver}: done")
-    header = (f"{'solver':8s} {'role':9s} {'median':>7s} {'p90':>7s} {'max':>7s}   "
-              f"whole policy call: {'median':>7s} {'p90':>7s} {'max':>7s}")
+    header = (f"{'solver':8s} {'role':9s} {'p50':>7s} {'p99':>7s} {'max':>7s}   "
+              f"whole policy call: {'p50':>7s} {'p99':>7s} {'max':>7s}")
     lines += ["", header, "-" * len(header)]
     for solver, r in results.items():
         for role in ("leader", "follower"):
@@ -102,14 +115,46 @@ def run_nmpc_bench(steps: int = 200, quick: bool = False, seed: int = 0, env_opt
             lines.append(f"speed-up (median ipopt / median fast), {role}: {ratio:.1f}x")
         rel = (f["cost"] - i["cost"]) / abs(i["cost"])
         lines.append(f"closed-loop cost, fast relative to ipopt: {100 * rel:+.2f} %")
-    lines += ["", f"leader scaling (fast, ring of M followers, {steps} steps): per-solve [ms]",
-              f"{'M':>3s} {'median':>7s} {'p90':>7s} {'max':>7s}   followers: median", "-" * 48]
-    for m in scaling:
-        traj, _ = _episode(ring_scenario(m), "fast", steps, seed, env_options, policy_kwargs)
-        lead, fol = _times(traj, traj.agents[:1]), _times(traj, traj.agents[1:])
-        lines.append(f"{m:3d} {_stat(lead)}   {np.median(fol):7.3f}")
-        if echo:
-            echo(f"  M={m}: done")
+    lines += ["", *_scaling_lines(scaling, steps, seed, env_options, policy_kwargs, echo)]
     lines.append("")
     lines.append("targets [ms]: follower <= 1.5, leader-2 <= 2, leader-5 <= 3 (paper, ACADO on i7-8750H: 2.2, 4, 11)")
     return "\n".join(lines)
+
+
+def _scaling_lines(scaling, steps, seed, env_options, policy_kwargs, echo) -> list[str]:
+    """The leader's solve time against the number of followers M (fast solver), with the build time per M."""
+    lines = [f"leader scaling (fast, ring of M followers, {steps} steps): per-solve [ms], build = make_policies [s]",
+             f"{'M':>3s} {'p50':>7s} {'p99':>7s} {'max':>7s}   {'fol p50':>7s} {'steps':>5s} {'build':>8s}  note",
+             "-" * 72]
+    ref = None
+    for m in scaling:
+        try:
+            traj, build, info = _scaling_episode(m, steps, seed, env_options, policy_kwargs)
+        except Exception as exc:  # a failed build or episode is reported, never dropped
+            lines.append(f"{m:3d} {'FAILED':>7s}: {type(exc).__name__}: {str(exc)[:120]}")
+            if echo:
+                echo(f"  M={m}: FAILED ({exc})")
+            continue
+        lead, fol = _times(traj, traj.agents[:1]), _times(traj, traj.agents[1:])
+        flown = traj.compute_time.shape[0]
+        notes = [f"leader code {info.get('cached', '?')}"]
+        if traj.termination_reason:
+            notes.append(f"terminated: {traj.termination_reason}")
+        if lead.size and ref is None:
+            ref = (m, np.median(lead))
+        elif lead.size:
+            notes.append(f"p50 {np.median(lead) / ref[1]:.1f}x M={ref[0]}")
+        fol_p50 = f"{np.median(fol):7.3f}" if fol.size else f"{'n/a':>7s}"
+        lines.append(f"{m:3d} {_stat(lead)}   {fol_p50} {flown:5d} {build:8.1f}  {', '.join(notes)}")
+        if echo:
+            echo(f"  M={m}: done (build {build:.1f} s)")
+    return lines
+
+
+def _scaling_episode(m: int, steps: int, seed: int, env_options: dict, policy_kwargs: dict):
+    env = formation_env.parallel_env(ring_scenario(m), max_cycles=steps, **env_options)
+    t0 = time.perf_counter()
+    policies = make_policies(env, solver="fast", **policy_kwargs)
+    build = time.perf_counter() - t0
+    info = dict(getattr(policies[env.possible_agents[0]], "build_info", {}) or {})
+    return run_episode(env, policies, seed=seed), build, info
