@@ -120,6 +120,8 @@ def bench_env(seconds: float) -> None:
 @bench.command("nmpc")
 @click.option("--steps", default=200, show_default=True, help="Closed-loop steps per controller.")
 @click.option("--quick", is_flag=True, help="Fewer steps and followers (smoke test); with --sweep: issue 7's starts.")
+@click.option("--scaling", default=None,
+              help="Leader scaling: comma-separated follower counts M (default 1,2,5,10,20,50; --quick: 1,2).")
 @click.option("--sweep", is_flag=True,
               help="Region-of-attraction sweep: fly a grid of perturbed starts with each solver, print successes.")
 @click.option("--solvers", default="fast,ipopt", show_default=True, help="--sweep: comma-separated solvers.")
@@ -131,7 +133,7 @@ def bench_env(seconds: float) -> None:
               help="--sweep: stop an episode held in formation for 2 s after t >= 8 s (said in the table header).")
 @click.option("--csv", "csv_path", default=None, type=click.Path(dir_okay=False, path_type=Path),
               help="--sweep: also write one CSV row per case and solver (flushed as they finish).")
-def bench_nmpc(steps: int, quick: bool, sweep: bool, solvers: str, scenarios: tuple[str, ...],
+def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solvers: str, scenarios: tuple[str, ...],
                case_filter: str | None, max_time: float, early_stop: bool, csv_path: Path | None) -> None:
     """Per-solve times of the fast NMPC and of plain IPOPT in the same run, and the leader's scaling in M.
 
@@ -144,7 +146,13 @@ def bench_nmpc(steps: int, quick: bool, sweep: bool, solvers: str, scenarios: tu
     except ImportError as exc:
         raise click.ClickException(f"bench nmpc needs casadi: pip install 'formation-env[nmpc]' ({exc})") from exc
     if not sweep:
-        click.echo(run_nmpc_bench(steps=steps, quick=quick, echo=lambda m: click.echo(m, err=True)))
+        try:
+            counts = None if scaling is None else tuple(int(m) for m in scaling.split(",") if m.strip())
+        except ValueError as exc:
+            raise click.BadParameter(f"not a list of integers: {scaling!r}", param_hint="--scaling") from exc
+        if counts is not None and (not counts or min(counts) < 1):
+            raise click.BadParameter(f"follower counts must be >= 1, got {scaling!r}", param_hint="--scaling")
+        click.echo(run_nmpc_bench(steps=steps, quick=quick, scaling=counts, echo=lambda m: click.echo(m, err=True)))
         return
     chosen = tuple(s.strip() for s in solvers.split(",") if s.strip())
     unknown = sorted(set(chosen) - {"fast", "ipopt", "rti"})

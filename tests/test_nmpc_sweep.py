@@ -238,3 +238,26 @@ def test_cli_tiny_sweep_runs():
                                     "--max-time", "0.5"])
     assert out.exit_code == 0, out.output
     assert "F1 yaw 20" in out.output and "fast  : succeeds on" in out.output and "early stop" in out.output
+
+
+@pytest.mark.parametrize("m", [1, 10, 20, 50])
+def test_scaling_ring_starts_are_valid(m):
+    bench = pytest.importorskip("baselines.nmpc.bench")
+    scenario = bench.ring_scenario(m)
+    env = formation_env.parallel_env(scenario)
+    env.reset(seed=0)  # DisplacedStart's rejection sampling finds a start (it raises otherwise)
+    states = env.unwrapped.true_states()
+    geometry = sweep.start_geometry(states, scenario)
+    assert geometry["inside_r"] and geometry["min_pair"] >= 0.5
+
+
+def test_scaling_reports_a_failed_m(monkeypatch):
+    bench = pytest.importorskip("baselines.nmpc.bench")
+
+    def fail(m, *args):
+        raise RuntimeError(f"compiling leader for M={m} failed")
+
+    monkeypatch.setattr(bench, "_scaling_episode", fail)
+    lines = bench._scaling_lines((20, 50), 10, 0, {}, {}, None)
+    assert sum("FAILED" in line for line in lines) == 2
+    assert any(line.strip().startswith("50") and "M=50 failed" in line for line in lines)

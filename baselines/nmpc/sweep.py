@@ -326,38 +326,44 @@ def _good(stat: dict) -> bool:
     return str(stat.get("status", "ok")) in OK_STATUSES and not stat.get("fallback", False)
 
 
-def fly_case(case: SweepCase, solver: str, env, policies: dict, nominal: np.ndarray, max_time: float = 20.0,
-             early_stop: EarlyStop | None = EarlyStop()) -> CaseResult:
-    """Fly one case in closed loop on ``env`` (built with ``max_cycles >= max_time / delta``) and judge it."""
+@dataclass
+class _Flight:
+    """What one closed-loop episode recorded: per-step follower errors [m] and agent tilts [deg] (row 0 = reset),
+    the per-agent ``last_stats``, the termination reason, whether it stopped early, and its wall time [s]."""
+
+    errors: np.ndarray
+    tilts: np.ndarray
+    stats: dict[str, list[dict]]
+    reason: str
+    stopped: bool
+    wall_s: float
+
+
+def _fly(env, policies: dict, states0: np.ndarray, steps_max: int, early_stop: EarlyStop | None) -> _Flight:
     base = getattr(env, "unwrapped", env)
-    scenario = base.scenario
     agents = list(base.possible_agents)
-    followers = agents[1:]
-    states0 = case.initial_states(nominal, scenario)
-    delta = scenario.delta
-    steps_max = int(round(max_time / delta))
+    delta = base.scenario.delta
     hold_steps = 0 if early_stop is None else int(round(early_stop.hold / delta))
     for policy in policies.values():
         if hasattr(policy, "reset"):
             policy.reset()
     t0 = time.perf_counter()
     obs, infos = env.reset(seed=0, options={"initial_states": states0})
-    errors = [[infos[a]["formation_error"] for a in followers]]
+    errors = [[infos[a]["formation_error"] for a in agents[1:]]]
     tilts = [tilt_deg(base.true_states())]
     good = [True]  # per step: every agent's status good (row 0 = reset)
     stats: dict[str, list[dict]] = {a: [] for a in agents}
     reason, stopped = "", False
     for k in range(1, steps_max + 1):
-        actions = {}
-        step_good = True
+        actions, step_good = {}, True
         for agent in agents:
             actions[agent] = policies[agent](obs[agent])
             last = getattr(policies[agent], "last_stats", None)
             if last:
                 stats[agent].append(dict(last))
                 step_good &= _good(last)
-        obs, _, terms, truncs, infos = env.step(actions)
-        errors.append([infos[a]["formation_error"] for a in followers])
+        obs, _, _, _, infos = env.step(actions)
+        errors.append([infos[a]["formation_error"] for a in agents[1:]])
         tilts.append(tilt_deg(base.true_states()))
         good.append(step_good)
         reason = infos[agents[0]]["termination_reason"]
@@ -369,32 +375,46 @@ def fly_case(case: SweepCase, solver: str, env, policies: dict, nominal: np.ndar
                     and all(good[window])):
                 stopped = k < steps_max
                 break
-    wall = time.perf_counter() - t0
-    err = np.asarray(errors, dtype=float)
-    t = delta * np.arange(len(err))
-    inside = (err < FORMATION_THRESHOLD).all(axis=1)
-    if reason or not inside[-1]:
-        ttf = float("inf")
-    else:
-        outside = np.flatnonzero(~inside)
-        ttf = float(t[0 if outside.size == 0 else outside[-1] + 1])
-    all_stats = [s for a in agents for s in stats[a]]
-    lead_ms = 1e3 * np.array([s["solve_time"] for s in stats[agents[0]] if "solve_time" in s])
-    fol_ms = 1e3 * np.array([s["solve_time"] for a in followers for s in stats[a] if "solve_time" in s])
+    return _Flight(np.asarray(errors, dtype=float), np.asarray(tilts, dtype=float), stats, reason, stopped,
+                   time.perf_counter() - t0)
+
+
+def _time_to_formation(flight: _Flight, delta: float) -> float:
+    """First time [s] from which every follower stays below the threshold to the end; inf if not at the end."""
+    inside = (flight.errors < FORMATION_THRESHOLD).all(axis=1)
+    if flight.reason or not inside[-1]:
+        return float("inf")
+    outside = np.flatnonzero(~inside)
+    return delta * float(0 if outside.size == 0 else outside[-1] + 1)
+
+
+def fly_case(case: SweepCase, solver: str, env, policies: dict, nominal: np.ndarray, max_time: float = 20.0,
+             early_stop: EarlyStop | None = EarlyStop()) -> CaseResult:
+    """Fly one case in closed loop on ``env`` (built with ``max_cycles > max_time / delta``) and judge it."""
+    base = getattr(env, "unwrapped", env)
+    scenario = base.scenario
+    agents = list(base.possible_agents)
+    states0 = case.initial_states(nominal, scenario)
+    flight = _fly(env, policies, states0, int(round(max_time / scenario.delta)), early_stop)
+    ttf = _time_to_formation(flight, scenario.delta)
+    all_stats = [s for a in agents for s in flight.stats[a]]
+    lead_ms = 1e3 * np.array([s["solve_time"] for s in flight.stats[agents[0]] if "solve_time" in s])
+    fol_ms = 1e3 * np.array([s["solve_time"] for a in agents[1:] for s in flight.stats[a] if "solve_time" in s])
     bad = Counter(str(s.get("status", "?")) for s in all_stats if str(s.get("status", "ok")) not in OK_STATUSES)
     lp, fp = percentiles_ms(lead_ms), percentiles_ms(fol_ms)
+    steps = len(flight.errors) - 1
     return CaseResult(
         scenario=scenario.name, case=case.name, family=case.family, solver=solver,
-        success=(not reason) and math.isfinite(ttf), termination=reason or "none", t_end=float(t[-1]),
-        early_stopped=stopped, time_to_formation=ttf, final_max_error_cm=100.0 * float(err[-1].max()),
-        max_tilt_deg=float(np.max(tilts)), steps=len(err) - 1,
-        not_ok_steps=sum(bad.values()), fallbacks=sum(bool(s.get("fallback")) for s in all_stats),
-        not_ok_statuses="/".join(f"{k[:40]}:{n}" for k, n in bad.most_common(3)),
+        success=(not flight.reason) and math.isfinite(ttf), termination=flight.reason or "none",
+        t_end=steps * scenario.delta, early_stopped=flight.stopped, time_to_formation=ttf,
+        final_max_error_cm=100.0 * float(flight.errors[-1].max()), max_tilt_deg=float(flight.tilts.max()),
+        steps=steps, not_ok_steps=sum(bad.values()), fallbacks=sum(bool(s.get("fallback")) for s in all_stats),
+        not_ok_statuses="/".join(f"{status[:40]}:{n}" for status, n in bad.most_common(3)),
         leader_p50_ms=lp[0], leader_p99_ms=lp[1], leader_max_ms=lp[2],
         follower_p50_ms=fp[0], follower_p99_ms=fp[1], follower_max_ms=fp[2],
         max_iterations=max((int(s.get("iterations", 0)) for s in all_stats), default=0),
-        extra=_extra_summary(all_stats), inside_r=start_geometry(states0, scenario)["inside_r"], wall_s=wall,
-        leader_times_ms=lead_ms, follower_times_ms=fol_ms,
+        extra=_extra_summary(all_stats), inside_r=start_geometry(states0, scenario)["inside_r"],
+        wall_s=flight.wall_s, leader_times_ms=lead_ms, follower_times_ms=fol_ms,
     )
 
 
@@ -522,5 +542,5 @@ def aggregate_lines(report: SweepReport) -> list[str]:
                      + (f"; and on {len(extra)} where IPOPT does not" if extra else ""))
         missed = [f"{sc} {c}" for sc, c in ref if (sc, c) not in both]
         if missed:
-            lines.append("  fast fails where IPOPT succeeds: " + ", ".join(missed))
+            lines.append("  fast fails where IPOPT succeeds: " + "; ".join(missed))
     return lines
