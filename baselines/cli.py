@@ -170,6 +170,9 @@ def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solver
     click.echo(format_report(report))
     if csv_path is not None:
         click.echo(f"wrote {csv_path}")
+    if report.interrupted:
+        click.echo("sweep interrupted: the results above are partial", err=True)
+        raise click.exceptions.Exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -261,3 +261,23 @@ def test_scaling_reports_a_failed_m(monkeypatch):
     lines = bench._scaling_lines((20, 50), 10, 0, {}, {}, None)
     assert sum("FAILED" in line for line in lines) == 2
     assert any(line.strip().startswith("50") and "M=50 failed" in line for line in lines)
+
+
+def test_interrupted_sweep_reports_partial(monkeypatch, tmp_path):
+    pytest.importorskip("casadi")
+    real = sweep.fly_case
+    calls = []
+
+    def fly_then_interrupt(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sweep, "fly_case", fly_then_interrupt)
+    cases = [sweep.SweepCase(f"c{i}", "paper-2", "x", ()) for i in range(3)]
+    path = tmp_path / "partial.csv"
+    report = sweep.run_sweep(cases, ("fast",), max_time=0.2, csv_path=path)
+    assert report.interrupted and report.planned == 3 and [r.case for r in report.results] == ["c0"]
+    assert sweep.format_report(report).startswith("INTERRUPTED: only 1 of 3")
+    assert [row["case"] for row in csv.DictReader(open(path))] == ["c0"]

@@ -423,7 +423,8 @@ def fly_case(case: SweepCase, solver: str, env, policies: dict, nominal: np.ndar
 
 @dataclass
 class SweepReport:
-    """All results of a sweep, the settings it ran with, and per-solver build and wall times [s]."""
+    """All results of a sweep, the settings it ran with, per-solver build and wall times [s], the number of
+    (case, solver) runs planned, and whether the sweep was interrupted (Ctrl-C) before all of them ran."""
 
     results: list[CaseResult]
     solvers: tuple[str, ...]
@@ -431,16 +432,22 @@ class SweepReport:
     early_stop: EarlyStop | None
     build_s: dict[str, float]
     wall_s: dict[str, float]
+    planned: int = 0
+    interrupted: bool = False
 
 
 def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipopt"), max_time: float = 20.0,
               early_stop: EarlyStop | None = EarlyStop(), csv_path: str | Path | None = None,
               echo: Callable[[str], None] | None = None, env_options: dict | None = None) -> SweepReport:
-    """Fly every case with every solver; CSV rows (``CSV_FIELDS``) are written and flushed as cases finish."""
+    """Fly every case with every solver; CSV rows (``CSV_FIELDS``) are written and flushed as cases finish.
+
+    An interrupt (Ctrl-C) ends the sweep early: the report then holds the runs finished so far and says so
+    (``interrupted``), and the CSV keeps their rows."""
     from baselines.nmpc import make_policies
 
     solvers = tuple(solvers)
     results: list[CaseResult] = []
+    interrupted = False
     build_s = dict.fromkeys(solvers, 0.0)
     wall_s = dict.fromkeys(solvers, 0.0)
     writer = handle = None
@@ -471,10 +478,15 @@ def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipo
                         handle.flush()
                     if echo:
                         echo(f"  {scenario} {case.name:28s} {solver:6s} {_cell(result):34s} ({result.wall_s:.1f} s)")
+    except KeyboardInterrupt:
+        interrupted = True
+        if echo:
+            echo(f"  interrupted after {len(results)} of {len(cases) * len(solvers)} runs")
     finally:
         if handle is not None:
             handle.close()
-    return SweepReport(results, solvers, max_time, early_stop, build_s, wall_s)
+    return SweepReport(results, solvers, max_time, early_stop, build_s, wall_s, len(cases) * len(solvers),
+                       interrupted)
 
 
 def _cell(r: CaseResult) -> str:
@@ -497,6 +509,9 @@ def format_report(report: SweepReport) -> str:
              stop,
              "cell: yes <time to formation> <max tilt> | NO <termination reason or final error> <max tilt>; "
              "'!r' = the start leaves the sensing radius r", ""]
+    if report.interrupted:
+        lines.insert(0, f"INTERRUPTED: only {len(res)} of {report.planned} (case, solver) runs finished; "
+                        "the tables below are partial")
     head = f"{'scenario':8s} {'case':28s} " + " ".join(f"{s:34s}" for s in solvers)
     lines += [head, "-" * len(head)]
     for sc, case in keys:
@@ -535,6 +550,7 @@ def aggregate_lines(report: SweepReport) -> list[str]:
     if "fast" in solvers and "ipopt" in solvers:
         by = {(r.scenario, r.case, r.solver): r for r in res}
         keys = list(dict.fromkeys((r.scenario, r.case) for r in res))
+        keys = [k for k in keys if (*k, "fast") in by and (*k, "ipopt") in by]  # both ran (an interrupt may cut)
         ref = [k for k in keys if by[(*k, "ipopt")].success]
         both = [k for k in ref if by[(*k, "fast")].success]
         extra = [k for k in keys if by[(*k, "fast")].success and not by[(*k, "ipopt")].success]
