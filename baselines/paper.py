@@ -72,8 +72,8 @@ def table(results: dict[str, tuple[Trajectory, float]]) -> str:
     """Markdown table of the figures of section 5, ours beside the paper's."""
     rows = [
         "| scenario | time to formation [s] | final RMS error [cm] | controller | solve mean / min / max [ms] "
-        "| paper (ACADO) [ms] | fallbacks | real-time factor |",
-        "|---|---|---|---|---|---|---|---|",
+        "| paper (ACADO) [ms] | steps not ok | extra iterations / IPOPT steps | real-time factor |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for scenario, (traj, wall) in results.items():
         ttf = traj.time_to_formation()
@@ -84,9 +84,12 @@ def table(results: dict[str, tuple[Trajectory, float]]) -> str:
             ours = f"{ms.mean():.2f} / {ms.min():.2f} / {ms.max():.2f}" if ms.size else "n/a"
             paper = " / ".join(f"{v:g}" for v in PAPER_TIMES_MS[(scenario, role)])
             agents = ["leader"] if role == "leader" else traj.agents[1:]
-            fallbacks = sum(bool(s.get("fallback")) for a in agents for s in traj.stats.get(a, []))
+            stats = [s for a in agents for s in traj.stats.get(a, [])]
+            not_ok = sum(s.get("status") != "ok" for s in stats)  # fallbacks and degraded steps
+            sqp = sum(s.get("rung") == "sqp" for s in stats)
+            ipopt = sum(s.get("rung") == "ipopt" for s in stats)
             rows.append(f"| {scenario} | {ttf_text} | {100 * traj.final_rms_error():.2f} | {role} | {ours} | "
-                        f"{paper} | {fallbacks} | {rtf:.1f}x |")
+                        f"{paper} | {not_ok} | {sqp} / {ipopt} | {rtf:.1f}x |")
     return "\n".join(rows)
 
 
