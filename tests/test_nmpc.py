@@ -213,6 +213,25 @@ def test_formation_under_30_percent_message_loss(scenario):
     assert not any(s["fallback"] for st in traj.stats.values() for s in st)
 
 
+@pytest.mark.parametrize("scenario", ["paper-2", "paper-5"])
+def test_formation_under_30_percent_message_loss_short(scenario):
+    """CI variant of the 20 s test below: in formation (< 5 cm) by t = 6 s with 30 % of the broadcasts lost."""
+    env = _env(scenario, max_cycles=120, message_loss=0.3)
+    traj = run_episode(env, make_policies(env), seed=0)
+    assert traj.termination_reason == ""
+    assert np.asarray(traj.formation_error)[-1].max() < 0.05
+    assert all(s["status"] == "ok" for st in traj.stats.values() for s in st)
+
+
+def test_paper5_closed_loop_reaches_formation_short():
+    """CI variant of the 20 s test below: paper-5 in formation (< 5 cm) by t = 6 s, every step ok."""
+    env = _env("paper-5", max_cycles=120)
+    traj = run_episode(env, make_policies(env), seed=0)
+    assert traj.termination_reason == ""
+    assert traj.time_to_formation() < 4.0
+    assert all(s["status"] == "ok" for st in traj.stats.values() for s in st)
+
+
 @pytest.mark.slow
 def test_paper5_closed_loop_reaches_formation():
     env = _env("paper-5", max_cycles=400)
