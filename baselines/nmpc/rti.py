@@ -24,8 +24,9 @@ reaches ``max_sqp_iterations``; the caller (``solver.OcpSolver``) escalates furt
 Measured alternatives (this machine, follower, per QP): HPIPM on the multiple-shooting QP through
 ``casadi.conic`` converged in 7 interior-point iterations but cost 1.3-1.6 ms (0.13 ms per iteration plus
 0.4 ms of interface), and needs ``inf`` lowered from 1e8 to converge; DAQP on the condensed QP with eq. 4's
-polytope as 80 general rows cost 3.3 ms; with the torque bound as a box at the iterate's thrust (below) and
-only the N speed rows general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
+polytope as 80 general rows cost 3.3 ms; with eq. 4 as a box (a box at the iterate's thrust until issue 7, now
+exactly, in the coordinates w = (T, s_x, s_y, tau_z), tau_xy = T a_l / 4 s_xy) and only the N speed rows
+general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
 below; DAQP's cost is dominated by its O(n^3) set-up). numpy's multithreaded BLAS for J^T J was 4x slower than
 single-threaded on the shared two cores, hence the assembly in C; CasADi's own sparse J^T J took 0.25 ms
 (follower) where the kernel takes 0.1 ms.
@@ -97,7 +98,13 @@ class CondensedRti:
         self.N, self.nu = spec.horizon, INPUT_DIM
         self.nU = self.N * self.nu
         self.compiled = compiled
-        self._scale = np.tile(spec.limits.u_scale, self.N)
+        lim = spec.limits
+        # decision variables w = (T, s_x, s_y, tau_z) per stage, u = (T, T a_l / 4 s_x, T a_l / 4 s_y, tau_z):
+        # eq. 4's polytope |tau_xy| <= T a_l / 4 is exactly the box |s| <= 1, 0 <= T <= T_max (``_input_map``)
+        self._lb_w = np.array([0.0, -1.0, -1.0, -lim.tau_z_max])
+        self._ub_w = np.array([lim.thrust_max, 1.0, 1.0, lim.tau_z_max])
+        self._scale = np.tile([lim.hover_thrust, 1.0, 1.0, lim.tau_z_max], self.N)
+        self._lb_all, self._ub_all = np.tile(self._lb_w, self.N), np.tile(self._ub_w, self.N)
         qp_data, merit = self._build_qp_data(), self._build_merit()
         if self.compiled:
             try:
@@ -120,20 +127,46 @@ class CondensedRti:
                            self._cs.ctypes.data_as(ptr(ctypes.c_int)), h["h"].ctypes.data_as(ptr(dbl)),
                            h["g"].ctypes.data_as(ptr(dbl)))
 
+    # ------------------------------------------------------------------------------------------------ inputs
+    def _input_map(self, w):
+        """u(w) = (T, T a_l / 4 s_x, T a_l / 4 s_y, tau_z) for w = (T, s_x, s_y, tau_z) (CasADi, one stage)."""
+        lever = self.spec.limits.lever
+        return ca.vertcat(w[0], lever * w[0] * w[1], lever * w[0] * w[2], w[3])
+
+    def to_w(self, U: np.ndarray) -> np.ndarray:
+        """Physical plan (N * 4) -> w coordinates, projected into the box (i.e. U into eq. 4's set)."""
+        lim = self.spec.limits
+        plan = np.asarray(U, dtype=np.float64).reshape(-1, INPUT_DIM)
+        thrust = np.clip(plan[:, 0], 0.0, lim.thrust_max)
+        bound = np.maximum(thrust * lim.lever, 1e-12)
+        W = np.empty_like(plan)
+        W[:, 0] = thrust
+        W[:, 1:3] = np.clip(plan[:, 1:3] / bound[:, None], -1.0, 1.0)
+        W[:, 3] = np.clip(plan[:, 3], -lim.tau_z_max, lim.tau_z_max)
+        return W.reshape(-1)
+
+    def to_u(self, W: np.ndarray) -> np.ndarray:
+        """w coordinates (N * 4) -> physical plan (inside eq. 4's set)."""
+        plan = np.asarray(W, dtype=np.float64).reshape(-1, INPUT_DIM)
+        U = plan.copy()
+        U[:, 1:3] *= (plan[:, 0] * self.spec.limits.lever)[:, None]
+        return U.reshape(-1)
+
     # ------------------------------------------------------------------------------------------------ build
     def _build_qp_data(self) -> ca.Function:
         """The condensed QP data at a plan U: Jacobians, residuals, speed rows and the box of eq. 4.
 
-        Variables w = dU / u_scale (N nu). Forward sensitivities through the stage Jacobians give the residual
+        The plan is in w coordinates (``_input_map``), where eq. 4 is a box; QP variables dW / scale (N nu),
+        scale = (m g, 1, 1, tau_z_max). Forward sensitivities through the stage Jacobians give the residual
         Jacobian J and the velocity Jacobians Jv_k; H = J^T J + sum_k Jv_k^T W_k Jv_k (Gauss-Newton plus the exact
         curvature of the speed constraint and of eq. 13's speed), g = J^T r, the linearised speed rows
-        2 v_k^T Jv_k dU <= v_lim^2 - ||v_k||^2, and the box of eq. 4 with |tau_xy| <= T a_l / 4 taken at the
-        iterate's thrust (the applied input is projected into U exactly).
+        2 v_k^T Jv_k dU <= v_lim^2 - ||v_k||^2, and eq. 4 exactly, as the box of w.
         """
         spec, N, nu = self.spec, self.N, self.nu
         nz = spec.nz
         z = ca.SX.sym("z", nz)
-        u = ca.SX.sym("u", nu)
+        w = ca.SX.sym("w", nu)
+        u = self._input_map(w)
         ps = ca.SX.sym("p", spec.n_p)
         pk = ca.SX.sym("pk", spec.n_pk)
         eps = spec.speed_smoothing
@@ -142,9 +175,9 @@ class CondensedRti:
             zn = spec.dynamics_s(z, u, ps, pk, ca.sqrt(ca.dot(z[3:6], z[3:6]) + eps ** 2) + ds)
         else:
             zn = spec.dynamics(z, u, ps, pk)
-        fj = ca.Function("fj", [z, u, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.jacobian(zn, u)])
+        fj = ca.Function("fj", [z, w, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.jacobian(zn, w)])
         r = spec.residual(z, u, ps, pk)
-        rj = ca.Function("rj", [z, u, ps, pk], [r, ca.jacobian(r, z), ca.jacobian(r, u)])
+        rj = ca.Function("rj", [z, w, ps, pk], [r, ca.jacobian(r, z), ca.jacobian(r, w)])
         rN = spec.terminal(z, ps, pk)
         tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, z)])
         z0 = ca.MX.sym("z0", nz)
@@ -153,7 +186,7 @@ class CondensedRti:
         P = ca.MX.sym("P", spec.n_pk, N + 1)
         lam = ca.MX.sym("lam", N)
         dS = ca.MX.sym("dS", N)
-        scale = ca.DM(np.tile(spec.limits.u_scale, N))
+        scale = ca.DM(self._scale)
         res, jrows, crow, cval, curv, jvs, vs = [], [], [], [], [], [], []
         zk = z0
         S = None
@@ -201,17 +234,9 @@ class CondensedRti:
         Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
         Arow = ca.mtimes(ca.vertcat(*crow), Dsc)
         uba = self.speed_limit ** 2 - ca.vertcat(*cval)
-        # box of eq. 4 in scaled step units, torque bound at the iterate's thrust
-        lbU = ca.DM(np.tile(spec.limits.lbu, N))
-        ubU = ca.DM(np.tile(spec.limits.ubu, N))
-        T = ca.fmax(U[0::nu], 0)
-        bnd = T * spec.limits.lever
-        lb, ub = [], []
-        for k in range(N):
-            lb += [lbU[4 * k], ca.fmax(lbU[4 * k + 1], -bnd[k]), ca.fmax(lbU[4 * k + 2], -bnd[k]), lbU[4 * k + 3]]
-            ub += [ubU[4 * k], ca.fmin(ubU[4 * k + 1], bnd[k]), ca.fmin(ubU[4 * k + 2], bnd[k]), ubU[4 * k + 3]]
-        lbx = (ca.vertcat(*lb) - U) / scale
-        ubx = (ca.vertcat(*ub) - U) / scale
+        # eq. 4 is the box lb_w <= w <= ub_w in these coordinates: in scaled step units
+        lbx = (ca.DM(np.tile(self._lb_w, N)) - U) / scale
+        ubx = (ca.DM(np.tile(self._ub_w, N)) - U) / scale
         # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
         J, Jc, Arow, uba, lbx, ubx, r_all = ca.substitute([J, Jc, Arow, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
         # J and Jc leave as dense column-major blocks; H = J^T J + Jc^T Jc and g = J^T r are formed by a small C
@@ -236,7 +261,7 @@ class CondensedRti:
         P = ca.SX.sym("P", spec.n_pk, N + 1)
         zk, cost, vsq = z0, 0, []
         for k in range(N):
-            uk = U[k * nu:(k + 1) * nu]
+            uk = self._input_map(U[k * nu:(k + 1) * nu])
             rk = spec.residual(zk, uk, p, P[:, k])
             cost += ca.dot(rk, rk)
             zk = spec.dynamics(zk, uk, p, P[:, k])
@@ -276,7 +301,7 @@ class CondensedRti:
         ins["P"][:] = P.ravel(order="F")
 
     def merit(self, U: np.ndarray) -> tuple[float, float, np.ndarray]:
-        """(phi, cost, predicted ||v||^2 per stage) of plan U for the problem set by ``set_problem``."""
+        """(phi, cost, predicted ||v||^2 per stage) of plan U (w coordinates) for the problem of ``set_problem``."""
         self._merit.ins["U"][:] = U
         out = self._merit()
         cost = float(out["cost"][0])
@@ -328,7 +353,7 @@ class CondensedRti:
         return float(out["cost"][0]), self.speed_limit ** 2 - out["uba"]
 
     def iterate(self, U: np.ndarray, lam: np.ndarray, line_search: bool = True) -> dict | None:
-        """One line-searched Gauss-Newton step from plan U (problem from ``set_problem``).
+        """One line-searched Gauss-Newton step from plan U (w coordinates; problem from ``set_problem``).
 
         The QP has hard speed rows when the plan keeps the speed limit, else the slacks: then dU = 0 is feasible
         and the model's decrease of phi is never negative. Returns None when the QP failed, else a dict with the
@@ -358,7 +383,7 @@ class CondensedRti:
         converged = pred <= o.kkt_tol * (1.0 + abs(phi0))
         alpha, accepted = 1.0, False
         while True:
-            U_try = U + alpha * dU
+            U_try = np.minimum(np.maximum(U + alpha * dU, self._lb_all), self._ub_all)  # DAQP's box, rounding
             phi, cost, vsq = self.merit(U_try)
             if np.isfinite(phi) and (not line_search or phi <= phi0 - o.armijo * alpha * pred + tol):
                 accepted = True
@@ -398,7 +423,7 @@ class CondensedRti:
         ``time.perf_counter()`` value). None when the first QP fails."""
         o = self.options
         self.set_problem(z0, p, P)
-        it = self.iterate(U, lam, o.line_search)
+        it = self.iterate(self.to_w(U), lam, o.line_search)
         if it is None:
             return None
         first, n, soft = it, 1, int(it["soft"])
@@ -419,7 +444,7 @@ class CondensedRti:
                 reason = f"time limit reached after {n} iterations"
             else:
                 reason = f"not converged after {n} iterations (predicted decrease {it['pred']:.3g})"
-        return SqpResult(U=it["U"].copy(), lam=it["lam"].copy(), converged=good, iterations=n, reason=reason,
+        return SqpResult(U=self.to_u(it["U"]), lam=it["lam"].copy(), converged=good, iterations=n, reason=reason,
                          merit_start=first["phi0"], merit=it["phi"], cost=it["cost"],
                          speed_excess=self.speed_excess(it["vsq"]), alpha=it["alpha"], step_inf=it["step_inf"],
                          ratio=it["ratio"], pred=it["pred"], soft_qps=soft)
