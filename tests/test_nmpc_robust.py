@@ -15,22 +15,13 @@ from baselines.nmpc import FollowerNmpc, NmpcWeights, SolverOptions, make_polici
 from baselines.nmpc.follower import follower_spec  # noqa: E402
 from baselines.nmpc.leader import leader_spec  # noqa: E402
 from baselines.nmpc.rti import CondensedRti  # noqa: E402
+from baselines.nmpc.sweep import quat_from_ypr  # noqa: E402
 from baselines.rollout import run_episode  # noqa: E402
 from formation_env.dynamics import QuadrotorParams, hover_state, rotation_matrix, step  # noqa: E402
 from formation_env.rewards import CostWeights, input_scale, stage_costs  # noqa: E402
 
 PARAMS = QuadrotorParams()
 DT = 0.05
-
-
-def _quat(yaw_deg: float = 0.0, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
-    """Unit quaternion (qx, qy, qz, qw) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg]) / 2
-    qx = np.sin(r) * np.cos(p) * np.cos(y) - np.cos(r) * np.sin(p) * np.sin(y)
-    qy = np.cos(r) * np.sin(p) * np.cos(y) + np.sin(r) * np.cos(p) * np.sin(y)
-    qz = np.cos(r) * np.cos(p) * np.sin(y) - np.sin(r) * np.sin(p) * np.cos(y)
-    qw = np.cos(r) * np.cos(p) * np.cos(y) + np.sin(r) * np.sin(p) * np.sin(y)
-    return np.array([qx, qy, qz, qw])
 
 
 def _perturbed_start(scenario: str, changes: dict) -> np.ndarray:
@@ -40,17 +31,10 @@ def _perturbed_start(scenario: str, changes: dict) -> np.ndarray:
     states = env.true_states().copy()
     for index, change in changes.items():
         if "yaw" in change or "roll" in change:
-            states[index, 6:10] = _quat(yaw_deg=change.get("yaw", 0.0), roll_deg=change.get("roll", 0.0))
+            states[index, 6:10] = quat_from_ypr(change.get("yaw", 0.0), roll_deg=change.get("roll", 0.0))
         if "v" in change:
             states[index, 3:6] = change["v"]
     return states
-
-
-def test_quaternion_helper_matches_the_env_rotation():
-    R = rotation_matrix(_quat(yaw_deg=30.0))
-    np.testing.assert_allclose(R[:, 0], [np.cos(np.radians(30)), np.sin(np.radians(30)), 0.0], atol=1e-12)
-    R = rotation_matrix(_quat(roll_deg=10.0))
-    np.testing.assert_allclose(R[:, 2], [0.0, -np.sin(np.radians(10)), np.cos(np.radians(10))], atol=1e-12)
 
 
 # The starts of issue 7's table: each flipped the plain RTI within about 1 s while reporting "ok" at every step.
@@ -92,7 +76,7 @@ def _yawed_follower_run(options: SolverOptions, steps: int = 40):
     """A follower yawed 30 deg beside a leader at rest, flown by a FollowerNmpc with ``options``."""
     ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(q_A=1000.0), options=options)
     xi = hover_state((0.2, 1.2, 0.0))
-    xi[6:10] = _quat(yaw_deg=30.0)
+    xi[6:10] = quat_from_ypr(30.0)
     stats = []
     for _ in range(steps):
         chi = rotation_matrix(xi[6:10]).T @ (-xi[:3])  # eq. 6, leader at the origin

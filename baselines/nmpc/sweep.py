@@ -45,8 +45,8 @@ from formation_env.scenarios import make_scenario
 FORMATION_THRESHOLD = 0.05
 """Success threshold on every follower's formation error [m] (the same 5 cm as ``baselines.rollout``)."""
 
-OK_STATUSES = ("ok", "Solve_Succeeded")
-"""``last_stats["status"]`` values counted as a good step: the RTI's ``ok`` and IPOPT's converged return status."""
+OK_STATUSES = ("ok",)
+"""``last_stats["status"]`` values counted as a good step (``solver.OcpSolver``: a plan that passed its check)."""
 
 KNOWN_STAT_KEYS = {"solve_time", "status", "fallback", "iterations", "cost", "fallbacks", "hover_fallbacks", "slow",
                    "solver"}
