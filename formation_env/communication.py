@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from formation_env.dynamics import STATE_DIM
+from formation_env.validation import check_int, check_real
 
 MESSAGE_DIM = STATE_DIM + 3
 
@@ -36,10 +37,9 @@ class CommConfig:
     delay_steps: int = 0
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.loss_probability) and 0.0 <= self.loss_probability <= 1.0):
-            raise ValueError(f"CommConfig.loss_probability must be in [0, 1], got {self.loss_probability!r}")
-        if int(self.delay_steps) != self.delay_steps or self.delay_steps < 0:
-            raise ValueError(f"CommConfig.delay_steps must be an integer >= 0, got {self.delay_steps!r}")
+        # option names (message_loss / message_delay) beside the field names, so an env user knows what to fix
+        check_real("CommConfig.loss_probability (option message_loss)", self.loss_probability, 0.0, 1.0)
+        check_int("CommConfig.delay_steps (option message_delay)", self.delay_steps, minimum=0, maximum=100_000)
 
 
 def broadcast_message(leader_state: np.ndarray, v_hat_L: np.ndarray) -> np.ndarray:

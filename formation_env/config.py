@@ -9,6 +9,7 @@ from typing import Any
 from formation_env.communication import CommConfig
 from formation_env.rewards import CostWeights
 from formation_env.sensing import SensingNoise
+from formation_env.validation import check_bool
 
 
 @dataclass(frozen=True)
@@ -16,8 +17,13 @@ class EnvConfig:
     """Options of ``formation_env.parallel_env(..., **options)``.
 
     Attributes:
-        include_position: add the follower's own absolute position ``x`` to its observation (off by default: the
-            paper's followers have no common global localisation).
+        include_position: add the follower's own absolute position ``x`` to its observation (off by default).
+            Note that with the default ``broadcast_position=True`` a follower that sees the leader can still
+            reconstruct its own position, x_F = w_x_L - R_F d_FL beta_FL (to float32 precision), because eq. 8
+            broadcasts the leader's position.
+        broadcast_position: include the leader's position ``w_x_L`` of the broadcast w_L (eq. 8) in the
+            follower's observation (default True, as in the paper). False leaves it out, so that a follower has
+            no absolute position at all (unless ``include_position``); the NMPC follower does not need it.
         range_noise_std: Gaussian range-measurement noise [m] (eq. 6), 0 = off.
         bearing_noise_std: Gaussian bearing-measurement noise (~rad), 0 = off.
         message_loss: probability that a follower misses a broadcast (eq. 8), 0 = off.
@@ -27,6 +33,7 @@ class EnvConfig:
     """
 
     include_position: bool = False
+    broadcast_position: bool = True
     range_noise_std: float = 0.0
     bearing_noise_std: float = 0.0
     message_loss: float = 0.0
@@ -35,9 +42,8 @@ class EnvConfig:
     cost_weights: CostWeights = field(default_factory=CostWeights)
 
     def __post_init__(self) -> None:
-        for name in ("include_position", "terminate_on_disconnect"):
-            if not isinstance(getattr(self, name), bool):
-                raise TypeError(f"option {name} must be a bool, got {getattr(self, name)!r}")
+        for name in ("include_position", "broadcast_position", "terminate_on_disconnect"):
+            check_bool(f"option {name}", getattr(self, name))
         if not isinstance(self.cost_weights, CostWeights):
             raise TypeError(f"option cost_weights must be a CostWeights, got {type(self.cost_weights).__name__}")
         # validate the parts early, with their own messages

@@ -36,6 +36,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from formation_env.validation import check_real
+
 STATE_DIM = 13
 INPUT_DIM = 4
 PARAM_DIM = 5  # packed parameter row: [mass, Jxx, Jyy, Jzz, gravity]
@@ -73,16 +75,12 @@ class QuadrotorParams:
     v_max: float = 0.1
 
     def __post_init__(self) -> None:
-        inertia = tuple(float(j) for j in self.inertia)
-        if len(inertia) != 3:
+        if isinstance(self.inertia, str) or np.ndim(self.inertia) != 1 or len(self.inertia) != 3:
             raise ValueError(f"QuadrotorParams.inertia must have 3 entries (Jxx, Jyy, Jzz), got {self.inertia!r}")
+        inertia = tuple(check_real("QuadrotorParams.inertia", j, low=0.0, low_open=True) for j in self.inertia)
         object.__setattr__(self, "inertia", inertia)
         for name in ("mass", "arm_length", "gravity", "tau_z_max", "v_max"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"QuadrotorParams.{name} must be finite and > 0, got {value!r}")
-        if not all(np.isfinite(j) and j > 0 for j in inertia):
-            raise ValueError(f"QuadrotorParams.inertia must be finite and > 0, got {self.inertia!r}")
+            check_real(f"QuadrotorParams.{name}", getattr(self, name), low=0.0, low_open=True)
 
     @property
     def thrust_max(self) -> float:

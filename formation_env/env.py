@@ -21,12 +21,21 @@ Flat float32 ``Box`` per agent with a named layout (``env.observation_layout(age
 
 ## Rewards
 The negative of each agent's own stage cost (eqs. 12, 17) at the state reached, plus penalties for leaving the
-leader's radius and for exceeding v_max (``formation_env.rewards``).
+leader's radius and for exceeding v_max (``formation_env.rewards``). A step that ends in a non-finite or
+out-of-bounds state costs every agent ``CostWeights.crash_penalty`` (1000) instead.
 
 ## Episode end
 Terminated (all agents) when a quad tilts past ``scenario.max_tilt_deg``, two quads come closer than
-``scenario.collision_distance``, the state is not finite, or (option) a follower is disconnected; truncated at
-``max_cycles`` steps. ``info["termination_reason"]`` says which.
+``scenario.collision_distance``, the state is not finite or leaves ``termination.STATE_BOUNDS``, or (option) a
+follower is disconnected; truncated at ``max_cycles`` steps. ``info["termination_reason"]`` says which.
+
+## Infos
+``formation_error`` is ||e_{F_i L}|| of eq. 9b, in the follower's *body* frame (the leader's: the followers' RMS):
+a follower yawed by psi on the slot rotated by psi about the leader reads 0. ``slot_error`` is the inertial
+distance to the slot ||x_L - chi_hat_{F_i L} - x_F|| (R_hat = I, section 5), which that follower does not meet.
+The keys in ``PRIVILEGED_INFOS`` are computed from the true, noise-free state: for evaluation only, never as a
+policy's input. The others (``connected``, ``action_clipped``, ``message_age``, ``termination_reason``) hold
+what the agent observes or did.
 
 ## Arguments
 ``parallel_env(scenario="paper-2", max_cycles=None, render_mode=None, **options)``: ``scenario`` is a built-in
@@ -37,6 +46,7 @@ fields of ``EnvConfig`` (unknown names are rejected). ``reset(seed=..., options=
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -51,11 +61,16 @@ from formation_env.communication import BroadcastChannel, broadcast_message
 from formation_env.config import EnvConfig
 from formation_env.observations import ObservationBuilder, ObservationLayout
 from formation_env.rewards import input_scale, stage_costs
-from formation_env.scenarios import Scenario, make_scenario
-from formation_env.termination import DISCONNECTED, termination_reason
+from formation_env.scenarios import ReferenceTable, Scenario, make_scenario
+from formation_env.termination import DISCONNECTED, STATE_BOUNDS, UNDEFINED_COST, termination_reason
+from formation_env.validation import check_int
 
 LEADER = "leader"
 RESET_OPTIONS = ("initial_states",)
+PRIVILEGED_INFOS = ("formation_error", "slot_error", "velocity_error", "attitude_error", "speed", "speed_violation")
+"""Info keys computed from the true, noise-free states (and, for followers, the leader's reference velocity, which
+only the leader observes): for evaluation and logging only, never as a policy's input."""
+STATE_FIELDS = (("x", slice(0, 3)), ("v", slice(3, 6)), ("q", slice(6, 10)), ("omega", slice(10, 13)))
 
 
 class FormationParallelEnv(ParallelEnv):
@@ -73,9 +88,8 @@ class FormationParallelEnv(ParallelEnv):
     ) -> None:
         self.config = EnvConfig.from_options(options)
         self.scenario = make_scenario(scenario)
-        self.max_cycles = int(self.scenario.max_cycles if max_cycles is None else max_cycles)
-        if self.max_cycles < 1:
-            raise ValueError(f"max_cycles must be >= 1, got {max_cycles!r}")
+        self.max_cycles = check_int("max_cycles", self.scenario.max_cycles if max_cycles is None else max_cycles,
+                                    minimum=1)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -92,10 +106,12 @@ class FormationParallelEnv(ParallelEnv):
         self._weights = self.config.cost_weights.packed()
         self._chi_hat_FL = sc.chi_hat_FL_array
         self._cos_max_tilt = float(np.cos(np.deg2rad(sc.max_tilt_deg)))
-        self._obs = ObservationBuilder(self.n_followers, sc.horizon, self.config.include_position, sc.chi_hat_FL_array)
+        self._obs = ObservationBuilder(self.n_followers, sc.horizon, self.config.include_position, sc.chi_hat_FL_array,
+                                       self.config.broadcast_position)
+        self._crash_penalty = self.config.cost_weights.crash_penalty
         self._noise = self.config.sensing_noise
         self._channel = BroadcastChannel(self.n_followers, self.config.comm)
-        self._v_hat_table = sc.reference_table(self.max_cycles + sc.horizon + 1)
+        self._v_hat = ReferenceTable(sc, self.max_cycles + sc.horizon + 1)  # chunked: no 10^7-row table up front
         self._action_spaces = {a: spaces.Box(-1.0, 1.0, (act.ACTION_DIM,), np.float32) for a in self.possible_agents}
         leader_space, follower_space = self._obs.leader.space(), self._obs.follower.space()
         self._observation_spaces = {a: follower_space for a in self.possible_agents[1:]}
@@ -105,6 +121,7 @@ class FormationParallelEnv(ParallelEnv):
         self._rng: np.random.Generator | None = None
         self._states = np.zeros((self.n_followers + 1, dynamics.STATE_DIM))
         self._k = 0
+        self._has_reset = False
         self._renderer = None
 
     # ------------------------------------------------------------------ spaces and helpers
@@ -150,26 +167,31 @@ class FormationParallelEnv(ParallelEnv):
     # ------------------------------------------------------------------ reset / step
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
-        if seed is not None or self._rng is None:
-            self._rng, _ = seeding.np_random(seed)
+        # validate everything first: a rejected reset leaves the env (and its generator) as it was
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(f"reset options must be a dict such as {{'initial_states': array}} or None, got "
+                            f"{type(options).__name__} {options!r}")
         options = dict(options or {})
-        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
         if unknown:  # a warning, not an error: PettingZoo's own api tests pass arbitrary reset options
             gymnasium.logger.warn(f"reset: ignoring unknown option(s) {unknown}; valid: {list(RESET_OPTIONS)}")
-        if options.get("initial_states") is not None:
-            states = self._validated_initial_states(options["initial_states"])
-        else:
+        given = options.get("initial_states")
+        states = self._validated_initial_states(given) if given is not None else None
+        if seed is not None or self._rng is None:
+            self._rng, _ = seeding.np_random(seed)
+        if states is None:
             states = self.scenario.sample_initial_states(self._rng)
         self._states = states
         self._k = 0
-        self._channel.reset(broadcast_message(states[0], self._v_hat_table[0]))
+        self._has_reset = True
+        self._channel.reset(broadcast_message(states[0], self._v_hat.at(0)))
         self.agents = self.possible_agents[:]
         if self._renderer is not None:
             self._renderer.reset()
         zero_u = self._u_hover
         observations, _, infos, _ = self._observe(zero_u, np.zeros(len(self.possible_agents), dtype=bool))
         if self.render_mode == "human":
-            self.render()
+            self._render_human()
         return observations, infos
 
     def step(self, actions: dict[str, np.ndarray]):
@@ -185,7 +207,7 @@ class FormationParallelEnv(ParallelEnv):
                              new_states)
         self._states = new_states
         self._k += 1
-        self._channel.transmit(broadcast_message(new_states[0], self._v_hat_table[self._k]), self._rng)  # eq. 8
+        self._channel.transmit(broadcast_message(new_states[0], self._v_hat.at(self._k)), self._rng)  # eq. 8
         observations, rewards, infos, reason = self._observe(u, clipped)
         terminated = bool(reason)
         truncated = (not terminated) and self._k >= self.max_cycles
@@ -194,7 +216,7 @@ class FormationParallelEnv(ParallelEnv):
         if terminated or truncated:
             self.agents = []
         if self.render_mode == "human":
-            self.render()
+            self._render_human()
         return observations, rewards, terminations, truncations, infos
 
     def _observe(self, u: np.ndarray, clipped: np.ndarray):
@@ -202,23 +224,29 @@ class FormationParallelEnv(ParallelEnv):
         m = self.n_followers
         states = self._states
         reason = termination_reason(states, self._cos_max_tilt, self.scenario.collision_distance)
-        if reason == "non_finite_state":
-            states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
+        undefined = reason in UNDEFINED_COST
+        if undefined:  # observe a finite stand-in (the episode ends here; the reward is the crash penalty)
+            states = np.clip(np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0), -STATE_BOUNDS, STATE_BOUNDS)
         chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
         sensing.relative_geometry(states, chi_LF, chi_FL, dist)
         visible = dist <= self.scenario.sensing_radius
         d_L, beta_L = sensing.measure(chi_LF, dist, visible, self._noise, self._rng)
         d_F, beta_F = sensing.measure(chi_FL, dist, visible, self._noise, self._rng)
-        window = self._v_hat_table[self._k : self._k + self.scenario.horizon + 1]
+        window = self._v_hat.window(self._k, self.scenario.horizon + 1)
         ch = self._channel
         leader_obs, follower_obs = self._obs.build(states, window, d_F, beta_F, d_L, beta_L, visible, ch.received,
                                                    ch.age)
-        per_agent = np.empty((7, m + 1))  # cost, formation, velocity, attitude error, speed, violation, age
-        cost, form, vel, att, speed, violation, ages = per_agent
+        per_agent = np.empty((8, m + 1))  # cost, formation, velocity, attitude error, speed, violation, age, slot
+        cost, form, vel, att, speed, violation, ages, slot = per_agent
         stage_costs(states, u, self._u_hover, self._u_scale, self._v_max, window[0], self._chi_hat_FL,
                     chi_LF, chi_FL, visible, self._weights, cost, form, vel, att, speed)
+        if undefined:
+            cost[:] = self._crash_penalty
         np.maximum(speed - self._v_max, 0.0, out=violation)
         ages[0], ages[1:] = 0.0, ch.age
+        slot_offset = states[0, 0:3] - self._chi_hat_FL - states[1:, 0:3]  # inertial slot error (R_hat = I)
+        slot[1:] = np.sqrt(np.einsum("ij,ij->i", slot_offset, slot_offset))
+        slot[0] = np.sqrt(np.mean(slot[1:] ** 2))
         if not reason and self.config.terminate_on_disconnect and not visible.all():
             reason = DISCONNECTED
         agents = self.possible_agents
@@ -229,8 +257,10 @@ class FormationParallelEnv(ParallelEnv):
             a: {
                 "formation_error": f, "velocity_error": v, "attitude_error": e, "connected": c, "speed": s,
                 "speed_violation": sv, "action_clipped": cl, "message_age": age, "termination_reason": reason,
+                "slot_error": se,
             }
-            for a, (_, f, v, e, s, sv, age), c, cl in zip(agents, per_agent.T.tolist(), connected, clipped.tolist())
+            for a, (_, f, v, e, s, sv, age, se), c, cl in zip(agents, per_agent.T.tolist(), connected,
+                                                               clipped.tolist())
         }
         return observations, rewards, infos, reason
 
@@ -259,13 +289,39 @@ class FormationParallelEnv(ParallelEnv):
             raise ValueError(f"action of {agent!r} is not finite: {actions[agent]!r}")
         return rows, clipped
 
+    def check_action(self, agent: str, action: Any) -> None:
+        """Raise ``ValueError`` (naming ``agent``) unless ``action`` is a valid action: shape (4,), real, finite.
+
+        ``step`` checks every action this way (in one compiled pass); the AEC view checks each action as it is given.
+        """
+        self._check_agent(agent)
+        a = action if isinstance(action, np.ndarray) else np.asarray(action)
+        if a.shape != (act.ACTION_DIM,):
+            raise ValueError(f"action of {agent!r} must have shape (4,), got {a.shape}")
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"action of {agent!r} must be real numbers, got dtype {a.dtype}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action of {agent!r} is not finite: {action!r}")
+
     def _validated_initial_states(self, initial_states: Any) -> np.ndarray:
-        states = np.array(initial_states, dtype=np.float64)
+        try:
+            states = np.array(initial_states, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"reset option initial_states must be an array of numbers, got {initial_states!r}"
+                             ) from exc
         shape = (self.n_followers + 1, dynamics.STATE_DIM)
         if states.shape != shape:
             raise ValueError(f"reset option initial_states must have shape {shape}, got {states.shape}")
         if not np.isfinite(states).all():
-            raise ValueError("reset option initial_states contains non-finite values")
+            i, j = np.argwhere(~np.isfinite(states))[0]
+            raise ValueError(f"reset option initial_states contains non-finite values: {self._field(i, j)} = "
+                             f"{states[i, j]!r}")
+        beyond = np.abs(states) > STATE_BOUNDS
+        beyond[:, dynamics.QUAT] = False  # checked as a unit quaternion below
+        if beyond.any():
+            i, j = np.argwhere(beyond)[0]
+            raise ValueError(f"reset option initial_states: {self._field(i, j)} = {states[i, j]!r} is outside the "
+                             f"physical bound +-{STATE_BOUNDS[j]:g} (formation_env.termination.STATE_BOUNDS)")
         norms = np.linalg.norm(states[:, dynamics.QUAT], axis=1)
         if np.any(np.abs(norms - 1.0) > 1e-6):
             agent = self.possible_agents[int(np.argmax(np.abs(norms - 1.0)))]
@@ -275,28 +331,49 @@ class FormationParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ global state, rendering
 
+    def _field(self, row: int, column: int) -> str:
+        """``"omega[1] of 'follower_2'"`` for entry (row, column) of the (M + 1, 13) states."""
+        name, sl = next((n, s) for n, s in STATE_FIELDS if s.start <= column < s.stop)
+        return f"{name}[{column - sl.start}] of {self.possible_agents[row]!r}"
+
+    def _require_reset(self, what: str) -> None:
+        if not self._has_reset:  # as Gymnasium's OrderEnforcing wrapper would: no zeros before the first reset
+            raise RuntimeError(f"{what} called before reset(); call env.reset() first")
+
     def state(self) -> np.ndarray:
         """Global state for centralised critics: all states (M+1)x13, v_hat_L now (3), time [s] (1); float32."""
-        return np.concatenate([self._states.ravel(), self._v_hat_table[self._k], [self.time]]).astype(np.float32)
+        self._require_reset("state()")
+        return np.concatenate([self._states.ravel(), self._v_hat.at(self._k), [self.time]]).astype(np.float32)
 
     def positions(self) -> np.ndarray:
-        """True positions (M + 1, 3) [m] (for plotting and evaluation; not part of any observation)."""
+        """True positions (M + 1, 3) [m] (privileged: for plotting and evaluation; not part of any observation)."""
+        self._require_reset("positions()")
         return self._states[:, 0:3].copy()
 
     def true_states(self) -> np.ndarray:
-        """True states (M + 1, 13) (for plotting and evaluation; not part of any observation)."""
+        """True states (M + 1, 13), row 0 the leader, columns x, v, q (xyzw), omega (privileged: for plotting and
+        evaluation; not part of any observation)."""
+        self._require_reset("true_states()")
         return self._states.copy()
+
+    def _render_human(self) -> None:
+        """Render in ``human`` mode inside reset/step: a failing render warns, it never breaks the step."""
+        try:
+            self.render()
+        except Exception as exc:  # noqa: BLE001 - the step's results matter more than a frame
+            gymnasium.logger.warn(f"render failed ({type(exc).__name__}: {exc}); the step's results are kept")
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
+        self._require_reset("render()")
         if self._renderer is None:
             from formation_env.rendering import FormationRenderer
 
             self._renderer = FormationRenderer(self.render_mode, self.scenario.sensing_radius, self.n_followers,
                                                fps=self.metadata["render_fps"])
-        positions = self._states[:, 0:3]
+        positions = np.clip(np.nan_to_num(self._states[:, 0:3], nan=0.0), -STATE_BOUNDS[:3], STATE_BOUNDS[:3])
         slots = positions[0] - self.scenario.chi_hat_FL_array
         dist = np.linalg.norm(positions[1:] - positions[0], axis=1)
         return self._renderer.render(positions, slots, self.time, dist <= self.scenario.sensing_radius)

@@ -4,6 +4,11 @@ Nothing global leaks into a local observation: a follower sees its own state, it
 range/bearing to the leader and the last broadcast it received; the leader sees its own state, the reference path
 (only it knows it) and its range/bearing to each follower.
 
+Absolute position: a follower's own ``x`` is left out by default, but the broadcast of eq. 8 carries the leader's
+position, so a follower that sees the leader reconstructs its own as x_F = w_x_L - R(q) d_FL beta_FL (exactly,
+up to float32 rounding; a message delay or loss makes it lag). ``broadcast_position=False`` leaves ``w_x_L`` out
+of the follower's observation, for followers without any absolute position.
+
 Follower (all followers share one layout, as parameter sharing needs)::
 
     x            3  own position, inertial [m]          (only with include_position=True)
@@ -14,7 +19,7 @@ Follower (all followers share one layout, as parameter sharing needs)::
     d_FL         1  range to the leader [m] (eq. 6; 0 when not visible)
     beta_FL      3  unit bearing to the leader, own body frame (eq. 6; 0 when not visible)
     visible_L    1  1 if the leader is within r (eq. 5), else 0
-    w_x_L        3  last received broadcast w_L (eq. 8): leader position [m]
+    w_x_L        3  last received broadcast w_L (eq. 8): leader position [m] (absent with broadcast_position=False)
     w_v_L        3  ... leader velocity [m/s]
     w_q_L        4  ... leader attitude quaternion
     w_omega_L    3  ... leader body rates [rad/s]
@@ -103,13 +108,15 @@ class ObservationLayout:
         return "\n".join(rows)
 
 
-def follower_layout(include_position: bool = False) -> ObservationLayout:
+def follower_layout(include_position: bool = False, broadcast_position: bool = True) -> ObservationLayout:
     """Layout of every follower's observation."""
     own = (("x", 3),) if include_position else ()
+    leader_position = (("w_x_L", 3),) if broadcast_position else ()
     return ObservationLayout(
         own
         + (("v", 3), ("q", 4), ("omega", 3), ("chi_hat_FL", 3), ("d_FL", 1), ("beta_FL", 3), ("visible_L", 1))
-        + (("w_x_L", 3), ("w_v_L", 3), ("w_q_L", 4), ("w_omega_L", 3), ("w_v_hat_L", 3), ("message_age", 1))
+        + leader_position
+        + (("w_v_L", 3), ("w_q_L", 4), ("w_omega_L", 3), ("w_v_hat_L", 3), ("message_age", 1))
     )
 
 
@@ -128,12 +135,14 @@ def leader_layout(n_followers: int, horizon: int) -> ObservationLayout:
 class ObservationBuilder:
     """Writes the local observations of all agents from the env's arrays (one call per step)."""
 
-    def __init__(self, n_followers: int, horizon: int, include_position: bool, chi_hat_FL: np.ndarray) -> None:
+    def __init__(self, n_followers: int, horizon: int, include_position: bool, chi_hat_FL: np.ndarray,
+                 broadcast_position: bool = True) -> None:
         self.n_followers = n_followers
         self.horizon = horizon
         self.include_position = include_position
+        self.message_start = 0 if broadcast_position else 3  # first entry of w_L (eq. 8) the follower sees
         self.leader = leader_layout(n_followers, horizon)
-        self.follower = follower_layout(include_position)
+        self.follower = follower_layout(include_position, broadcast_position)
         self._chi_hat_FL = np.ascontiguousarray(chi_hat_FL, dtype=np.float64)
         assert MESSAGE_DIM == 16
 
@@ -162,13 +171,13 @@ class ObservationBuilder:
         leader = np.empty(self.leader.size, dtype=np.float32)
         followers = np.empty((self.n_followers, self.follower.size), dtype=np.float32)
         _fill_observations(states, v_hat_window, self._chi_hat_FL, d_F, beta_F, d_L, beta_L, visible, received, age,
-                           self.include_position, leader, followers)
+                           self.include_position, self.message_start, leader, followers)
         return leader, followers
 
 
 @numba.njit(cache=True)
 def _fill_observations(states, window, chi_hat_FL, d_F, beta_F, d_L, beta_L, visible, received, age,
-                       include_position, leader, followers):  # pragma: no cover - compiled
+                       include_position, message_start, leader, followers):  # pragma: no cover - compiled
     """Write the layouts of ``leader_layout`` / ``follower_layout`` (module docstring) in one compiled pass."""
     for j in range(13):
         leader[j] = states[0, j]
@@ -193,6 +202,6 @@ def _fill_observations(states, window, chi_hat_FL, d_F, beta_F, d_L, beta_L, vis
             f[own + j] = states[i + 1, 3 + j]
         f[own + 13] = d_F[i]
         f[own + 17] = visible[i]
-        for j in range(16):
-            f[own + 18 + j] = received[i, j]
-        f[own + 34] = age[i]
+        for j in range(message_start, 16):
+            f[own + 18 + j - message_start] = received[i, j]
+        f[own + 34 - message_start] = age[i]

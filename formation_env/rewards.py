@@ -18,7 +18,9 @@ penalise the hover thrust itself and bias every controller downwards). Penalties
 
 * ``disconnect_penalty`` per step for a follower outside the leader's radius r (charged to that follower and, once
   per such follower, to the leader);
-* ``speed_penalty * max(0, ||v|| - v_max) / v_max`` for exceeding the speed limit of eq. 3.
+* ``speed_penalty * max(0, ||v|| - v_max) / v_max`` for exceeding the speed limit of eq. 3;
+* on a step that ends in a non-finite or out-of-bounds state the stage cost is undefined: every agent's reward is
+  then ``-crash_penalty`` instead (the episode terminates).
 
 Scale (paper-5, seed 0): a follower 0.2 m off its slot at rest gets about -0.5 per step; the PD baseline in
 formation (2 cm error) about -5e-3 per step; a disconnected step costs 10.
@@ -38,7 +40,10 @@ LEADER_ERROR_MODES = ("sum", "sum_of_squares")
 
 
 def _vec(value: Sequence[float] | float, n: int, name: str) -> tuple[float, ...]:
-    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,))
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "fiu" or raw.ndim > 1 or (raw.ndim == 1 and raw.shape[0] not in (1, n)):
+        raise TypeError(f"CostWeights.{name} must be a real number or {n} of them, got {value!r}")
+    arr = np.broadcast_to(raw.astype(np.float64), (n,))
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ValueError(f"CostWeights.{name} must be finite and >= 0, got {value!r}")
     return tuple(float(a) for a in arr)
@@ -63,6 +68,10 @@ class CostWeights:
         leader_error_mode: "sum" (eq. 9a as printed) or "sum_of_squares" (per-follower squared norms).
         disconnect_penalty: cost per step of a follower outside the leader's sensing radius.
         speed_penalty: cost per step per unit of relative speed excess (||v|| - v_max) / v_max.
+        crash_penalty: the cost of every agent on a step that ends in a non-finite or out-of-bounds state
+            (``termination.UNDEFINED_COST``), where the stage cost is undefined (default 1000: four times the
+            attitude cost of a quad tilted to the 60 deg flip limit, Q_A (1 - cos 60 deg)^2 = 250). Flips and
+            collisions keep their stage cost, which is finite.
     """
 
     q_F: tuple[float, ...] | float = 10.0
@@ -73,13 +82,14 @@ class CostWeights:
     leader_error_mode: str = "sum"
     disconnect_penalty: float = 10.0
     speed_penalty: float = 5.0
+    crash_penalty: float = 1000.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q_F", _vec(self.q_F, 3, "q_F"))
         object.__setattr__(self, "q_V", _vec(self.q_V, 3, "q_V"))
         object.__setattr__(self, "q_R", _vec(self.q_R, 4, "q_R"))
         object.__setattr__(self, "q_N", _vec(self.q_N, 3, "q_N"))
-        for name in ("q_A", "disconnect_penalty", "speed_penalty"):
+        for name in ("q_A", "disconnect_penalty", "speed_penalty", "crash_penalty"):
             _vec(getattr(self, name), 1, name)
         if self.leader_error_mode not in LEADER_ERROR_MODES:
             raise ValueError(

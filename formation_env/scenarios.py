@@ -28,6 +28,7 @@ import numpy as np
 
 from formation_env.dynamics import STATE_DIM, QuadrotorParams
 from formation_env.termination import min_pair_distance
+from formation_env.validation import check_int, check_real
 
 ReferenceVelocityFn = Callable[[np.ndarray], np.ndarray]
 
@@ -56,6 +57,26 @@ class SinusoidalVelocity:
         out[..., 0] = self.forward
         out[..., 1] = self.amplitude * np.sin(self.frequency * t)
         return out
+
+
+@dataclass(frozen=True)
+class ConstantVelocity:
+    """A constant reference velocity v_hat(t) = ``velocity`` [m/s] (inertial), e.g. ``ConstantVelocity((0.04, 0, 0))``.
+
+    A ``Scenario`` (and ``custom_scenario``) given a 3-vector instead of a callable as ``v_hat`` wraps it in this.
+    """
+
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.velocity)
+        if v.shape != (3,) or v.dtype.kind not in "fiu" or not np.all(np.isfinite(v)):
+            raise ValueError(f"ConstantVelocity: velocity must be 3 finite numbers [m/s], got {self.velocity!r}")
+        object.__setattr__(self, "velocity", tuple(float(c) for c in v))
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        return np.broadcast_to(np.asarray(self.velocity), (*t.shape, 3)).copy()
 
 
 class InitialConditionSampler(Protocol):
@@ -113,7 +134,8 @@ class Scenario:
         chi_hat_FL: desired relative position of the leader in each follower's body frame, eq. 7, one 3-vector
             per follower [m]. The number of rows is M.
         v_hat: the leader's reference velocity v_hat_L(t) [m/s], eq. 19; a callable mapping an array of times
-            [s] of shape (n,) to an array (n, 3) in the inertial frame. Only the leader observes it.
+            [s] of shape (n,) to an array (n, 3) in the inertial frame, or a constant 3-vector (wrapped in
+            ``ConstantVelocity``). Only the leader observes it.
         sensing_radius: r of eq. 5 [m].
         delta: control period / ZOH sample time of eq. 2 [s].
         horizon: N, the length of the reference preview in the leader's observation (the NMPC horizon).
@@ -121,7 +143,8 @@ class Scenario:
         initial_conditions: sampler of the initial states (see ``DisplacedStart``).
         collision_distance: two quads closer than this (centre to centre) have collided [m]; 0.3 m is about
             one Hummingbird rotor-tip radius (arm 0.17 m plus a 0.1 m propeller blade).
-        max_tilt_deg: a quad whose body z axis tilts more than this from vertical has flipped [deg].
+        max_tilt_deg: a quad whose body z axis tilts more than this from vertical has flipped [deg], in (0, 180]
+            (180 = never).
         max_cycles: default episode length in control steps (800 x 0.05 s = 40 s, the span of section 5).
     """
 
@@ -138,7 +161,11 @@ class Scenario:
     max_cycles: int = 800
 
     def __post_init__(self) -> None:
-        chi = np.asarray(self.chi_hat_FL, dtype=np.float64)
+        try:
+            chi = np.asarray(self.chi_hat_FL, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"Scenario {self.name!r}: chi_hat_FL must be a sequence of 3-vectors of numbers, "
+                             f"got {self.chi_hat_FL!r}") from exc
         if chi.size == 0:
             raise ValueError(f"Scenario {self.name!r}: needs at least one follower (chi_hat_FL is empty)")
         if chi.ndim != 2 or chi.shape[1] != 3:
@@ -146,12 +173,13 @@ class Scenario:
         if not np.all(np.isfinite(chi)):
             raise ValueError(f"Scenario {self.name!r}: chi_hat_FL contains non-finite values")
         object.__setattr__(self, "chi_hat_FL", tuple(tuple(float(c) for c in row) for row in chi))
-        for name in ("sensing_radius", "delta", "collision_distance", "max_tilt_deg"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"Scenario {self.name!r}: {name} must be finite and > 0, got {value!r}")
-        if int(self.horizon) < 1 or int(self.max_cycles) < 1:
-            raise ValueError(f"Scenario {self.name!r}: horizon and max_cycles must be >= 1")
+        for name in ("sensing_radius", "delta", "collision_distance"):
+            check_real(f"Scenario {self.name!r}: {name}", getattr(self, name), low=0.0, low_open=True)
+        check_real(f"Scenario {self.name!r}: max_tilt_deg", self.max_tilt_deg, 0.0, 180.0, low_open=True)
+        check_int(f"Scenario {self.name!r}: horizon", self.horizon, minimum=1, maximum=10_000)
+        check_int(f"Scenario {self.name!r}: max_cycles", self.max_cycles, minimum=1)
+        if not callable(self.v_hat):  # a constant reference velocity, e.g. v_hat=(0.04, 0, 0)
+            object.__setattr__(self, "v_hat", ConstantVelocity(self.v_hat))
         reach = np.linalg.norm(chi, axis=1)
         for i, d in enumerate(reach, start=1):
             if d >= self.sensing_radius:
@@ -211,9 +239,9 @@ class Scenario:
         """Parameters of all M + 1 agents, leader first."""
         return [self.agent_params(i) for i in range(self.n_followers + 1)]
 
-    def reference_table(self, n_steps: int) -> np.ndarray:
-        """v_hat at t = k delta for k = 0 .. n_steps - 1, shape (n_steps, 3) (eq. 19)."""
-        table = np.asarray(self.v_hat(np.arange(n_steps) * self.delta), dtype=np.float64)
+    def reference_table(self, n_steps: int, start: int = 0) -> np.ndarray:
+        """v_hat at t = k delta for k = start .. start + n_steps - 1, shape (n_steps, 3) (eq. 19)."""
+        table = np.asarray(self.v_hat(np.arange(start, start + n_steps) * self.delta), dtype=np.float64)
         if table.shape != (n_steps, 3) or not np.all(np.isfinite(table)):
             raise ValueError(f"Scenario {self.name!r}: v_hat returned shape {table.shape} or non-finite values")
         return table
@@ -224,6 +252,34 @@ class Scenario:
         if states.shape != (self.n_followers + 1, STATE_DIM):
             raise ValueError(f"Scenario {self.name!r}: initial_conditions returned shape {states.shape}")
         return states
+
+
+class ReferenceTable:
+    """v_hat at the control steps k = 0 .. n_steps - 1 (eq. 19), computed in chunks of at most ``chunk`` rows.
+
+    An episode of 10^7 steps needs no 240 MB table up front: only the rows around the current step are held
+    (a table of up to ``chunk`` rows is computed at once, as one call of ``scenario.v_hat``).
+    """
+
+    def __init__(self, scenario: Scenario, n_steps: int, chunk: int = 65_536) -> None:
+        self.scenario = scenario
+        self.n_steps = n_steps
+        self.chunk = max(int(chunk), scenario.horizon + 1)
+        self._start = 0
+        self._rows = scenario.reference_table(min(n_steps, self.chunk))
+
+    def window(self, k: int, n: int) -> np.ndarray:
+        """Rows k .. k + n - 1, shape (n, 3) (a view: do not modify)."""
+        if k < 0 or k + n > self.n_steps:
+            raise IndexError(f"reference rows {k}..{k + n - 1} outside 0..{self.n_steps - 1}")
+        if k < self._start or k + n > self._start + len(self._rows):
+            self._start = k
+            self._rows = self.scenario.reference_table(min(self.n_steps - k, self.chunk), start=k)
+        return self._rows[k - self._start : k - self._start + n]
+
+    def at(self, k: int) -> np.ndarray:
+        """v_hat at step k, shape (3,)."""
+        return self.window(k, 1)[0]
 
 
 PAPER_2_OFFSETS = ((0.0, -1.0, 0.0), (0.0, 1.0, 0.0))

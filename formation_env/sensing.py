@@ -20,6 +20,7 @@ import numba
 import numpy as np
 
 from formation_env.dynamics import _rotation_row
+from formation_env.validation import check_real
 
 
 @dataclass(frozen=True)
@@ -36,10 +37,8 @@ class SensingNoise:
     bearing_std: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("range_std", "bearing_std"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"SensingNoise.{name} must be finite and >= 0, got {value!r}")
+        for name, option in (("range_std", "range_noise_std"), ("bearing_std", "bearing_noise_std")):
+            check_real(f"SensingNoise.{name} (option {option})", getattr(self, name), low=0.0)
 
     @property
     def enabled(self) -> bool:
