@@ -315,13 +315,13 @@ class FormationParallelEnv(ParallelEnv):
         if not np.isfinite(states).all():
             i, j = np.argwhere(~np.isfinite(states))[0]
             raise ValueError(f"reset option initial_states contains non-finite values: {self._field(i, j)} = "
-                             f"{states[i, j]!r}")
+                             f"{float(states[i, j])!r}")
         beyond = np.abs(states) > STATE_BOUNDS
         beyond[:, dynamics.QUAT] = False  # checked as a unit quaternion below
         if beyond.any():
             i, j = np.argwhere(beyond)[0]
-            raise ValueError(f"reset option initial_states: {self._field(i, j)} = {states[i, j]!r} is outside the "
-                             f"physical bound +-{STATE_BOUNDS[j]:g} (formation_env.termination.STATE_BOUNDS)")
+            raise ValueError(f"reset option initial_states: {self._field(i, j)} = {float(states[i, j])!r} is "
+                             f"outside the physical bound +-{STATE_BOUNDS[j]:g} (termination.STATE_BOUNDS)")
         norms = np.linalg.norm(states[:, dynamics.QUAT], axis=1)
         if np.any(np.abs(norms - 1.0) > 1e-6):
             agent = self.possible_agents[int(np.argmax(np.abs(norms - 1.0)))]

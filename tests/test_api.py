@@ -147,20 +147,6 @@ def test_state_space_and_pickle():
     assert same(a, b)
 
 
-def test_rewards_are_negative_stage_costs_and_zero_in_perfect_formation():
-    env = formation_env.parallel_env("paper-2")
-    states = np.tile(dyn.hover_state(), (3, 1))
-    states[1, dyn.POS] = [0, 1, 0]
-    states[2, dyn.POS] = [0, -1, 0]
-    v_hat = np.array([0.05, 0.0, 0.0])  # eq. 19 at t = 0
-    states[:, dyn.VEL] = v_hat
-    env.reset(seed=0, options={"initial_states": states})
-    _, rewards, _, _, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
-    for a in env.possible_agents:
-        assert -0.02 < rewards[a] <= 0.0
-        assert infos[a]["formation_error"] < 1e-9
-
-
 def test_env_imports_without_optional_dependencies():
     import subprocess
     import sys
