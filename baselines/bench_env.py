@@ -1,4 +1,8 @@
-"""``formation-env bench env``: steps/s of ``parallel_env`` against MPE2 ``simple_spread_v3`` (N = 6), same run.
+"""``formation-env bench env``: steps/s of ``parallel_env`` against MPE2's ``simple_spread`` (N = 6), same run.
+
+MPE2 renames the module with each version of the env (``simple_spread_v3`` up to mpe2 1.1, ``simple_spread_v4``
+from 1.2): ``find_simple_spread`` takes the newest ``simple_spread_v<N>`` it finds. When the reference run cannot
+be made, the table says why: mpe2 not installed, no simple_spread module in it, or the import error itself.
 
 Actions are drawn up front from seeded generators (a pool cycled through), so the timing measures the env's
 ``step`` (and the ``reset`` of episodes that end), not the action sampler. Two action regimes for ours:
@@ -9,8 +13,12 @@ Actions are drawn up front from seeded generators (a pool cycled through), so th
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
+import re
 import time
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
@@ -55,14 +63,43 @@ def _ours(scenario: str, scale: float, seconds: float) -> BenchRow:
     return BenchRow(f"formation {scenario} ({label})", len(env.possible_agents), rate, resets)
 
 
-def _mpe(seconds: float) -> BenchRow:
-    from mpe2 import simple_spread_v3
+class ReferenceUnavailable(Exception):
+    """The MPE2 reference run cannot be made; the message says why."""
 
-    env = simple_spread_v3.parallel_env(N=6, max_cycles=25)
+
+def find_simple_spread() -> ModuleType:
+    """The newest ``mpe2.simple_spread_v<N>`` module, or ``ReferenceUnavailable`` with the true reason."""
+    try:
+        import mpe2
+    except ModuleNotFoundError as exc:
+        if exc.name != "mpe2":
+            raise ReferenceUnavailable(f"mpe2 is installed but does not import: {exc}") from exc
+        raise ReferenceUnavailable("MPE2 not installed: pip install 'formation-env[bench]' for the reference run"
+                                   ) from exc
+    except Exception as exc:  # noqa: BLE001 - any import failure is reported as what it is
+        raise ReferenceUnavailable(f"mpe2 is installed but does not import: {type(exc).__name__}: {exc}") from exc
+    found = []
+    for info in pkgutil.iter_modules(getattr(mpe2, "__path__", [])):
+        match = re.fullmatch(r"simple_spread_v(\d+)", info.name)
+        if match:
+            found.append((int(match.group(1)), info.name))
+    if not found:
+        version = getattr(mpe2, "__version__", "?")
+        raise ReferenceUnavailable(f"mpe2 {version} has no simple_spread_v<N> module")
+    name = max(found)[1]
+    try:
+        return importlib.import_module(f"mpe2.{name}")
+    except Exception as exc:  # noqa: BLE001
+        raise ReferenceUnavailable(f"mpe2.{name} does not import: {type(exc).__name__}: {exc}") from exc
+
+
+def _mpe(seconds: float) -> BenchRow:
+    module = find_simple_spread()
+    env = module.parallel_env(N=6, max_cycles=25)
     rng = np.random.default_rng(0)
     pool = [{a: int(rng.integers(5)) for a in env.possible_agents} for _ in range(512)]
     rate, resets = _time_env(env, pool, seconds)
-    return BenchRow("mpe2 simple_spread_v3 N=6 (random)", 6, rate, resets)
+    return BenchRow(f"mpe2 {module.__name__.rsplit('.', 1)[-1]} N=6 (random)", 6, rate, resets)
 
 
 def run_env_bench(seconds: float = 3.0) -> str:
@@ -72,13 +109,14 @@ def run_env_bench(seconds: float = 3.0) -> str:
     try:
         mpe = _mpe(seconds)
         rows.append(mpe)
-    except ImportError:
-        mpe = None
+        why = ""
+    except ReferenceUnavailable as exc:
+        mpe, why = None, str(exc)
     lines = [f"{'env':44s} {'agents':>6s} {'steps/s':>10s} {'agent-steps/s':>14s} {'resets':>7s} {'vs MPE2':>8s}"]
     for row in rows:
         ratio = f"{row.steps_per_s / mpe.steps_per_s:7.1f}x" if mpe else "      -"
         lines.append(f"{row.name:44s} {row.agents:6d} {row.steps_per_s:10,.0f} {row.agent_steps_per_s:14,.0f} "
                      f"{row.resets:7d} {ratio}")
     if mpe is None:
-        lines.append("(MPE2 not installed: pip install 'formation-env[bench]' for the reference run)")
+        lines.append(f"(no MPE2 reference run: {why})")
     return "\n".join(lines)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import click
 
+from baselines.cli_options import check_scenario
+
 
 class LazyGroup(click.Group):
     """A group whose commands ``name -> "module:attribute"`` are imported when used (click's lazy-loading recipe)."""
@@ -60,9 +62,11 @@ def main() -> None:
 
 
 @main.command()
-@click.option("--scenario", default="paper-5", show_default=True, help="Built-in scenario name.")
+@click.option("--scenario", default="paper-5", show_default=True, callback=check_scenario,
+              help="Built-in scenario name (paper-2, paper-5).")
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--max-cycles", default=None, type=int, help="Episode length in steps (default: the scenario's).")
+@click.option("--max-cycles", default=None, type=click.IntRange(min=1),
+              help="Episode length in steps (default: the scenario's).")
 @click.option("--out", default="out/demo", show_default=True, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--gif/--no-gif", default=False, show_default=True, help="Also save an animation (slower).")
 def demo(scenario: str, seed: int, max_cycles: int | None, out: Path, gif: bool) -> None:
@@ -109,9 +113,10 @@ def bench() -> None:
 
 
 @bench.command("env")
-@click.option("--seconds", default=3.0, show_default=True, help="Timing budget per environment.")
+@click.option("--seconds", default=3.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+              help="Timing budget per environment.")
 def bench_env(seconds: float) -> None:
-    """Steps/s of parallel_env (paper-2, paper-5) against MPE2 simple_spread_v3 N=6 in the same run."""
+    """Steps/s of parallel_env (paper-2, paper-5) against MPE2 simple_spread (N=6) in the same run."""
     from baselines.bench_env import run_env_bench
 
     click.echo(run_env_bench(seconds))

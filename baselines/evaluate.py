@@ -16,6 +16,7 @@ Table columns (one row per controller and leader), over the episodes:
   default 40 s), mean over the episodes that did not crash [cm];
 * ``connected``: share of steps with every follower inside the leader's sensing radius;
 * ``speed violations``: share of follower steps with ||v|| > v_max (eq. 3);
+* ``peak speed``: the largest follower speed ||v|| of any step of any episode [m/s] (v_max = 0.1 m/s);
 * ``effort``: mean over follower steps of ||e_u||^2, e_u = (u - u_hover) / u_scale (the input term of the reward);
 * ``compute``: wall time of one follower policy call [ms] (mean), and of the leader's;
 * ``crashes``: episodes that terminated (flip, collision) before the time limit.
@@ -138,6 +139,7 @@ class EpisodeMetrics:
     mean_error: float
     connected: float
     speed_violations: float
+    peak_speed: float
     effort: float
     follower_compute_ms: float
     leader_compute_ms: float
@@ -168,6 +170,7 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         mean_error=float(np.mean(traj.formation_error)),
         connected=float(np.mean(traj.connected.all(axis=1))),
         speed_violations=float(np.mean(traj.speed[1:, 1:] > v_max)),
+        peak_speed=float(np.max(traj.speed[:, 1:])),
         effort=float(np.mean(effort)),
         follower_compute_ms=float(np.mean(traj.compute_time[:, 1:]) * 1e3),
         leader_compute_ms=float(np.mean(traj.compute_time[:, 0]) * 1e3),
@@ -192,6 +195,7 @@ def summarise(metrics: Sequence[EpisodeMetrics]) -> dict[str, float]:
         "final_rms_cm_std": 100.0 * float(np.std(rms)) if rms else float("nan"),
         "connected_pct": 100.0 * float(np.mean([m.connected for m in metrics])),
         "speed_violation_pct": 100.0 * float(np.mean([m.speed_violations for m in metrics])),
+        "peak_speed": float(np.max([m.peak_speed for m in metrics])),
         "effort": float(np.mean([m.effort for m in metrics])),
         "follower_compute_ms": float(np.mean([m.follower_compute_ms for m in metrics])),
         "leader_compute_ms": float(np.mean([m.leader_compute_ms for m in metrics])),
@@ -246,6 +250,8 @@ def evaluate(
         _nmpc_policies(None)  # raises the explanatory error
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if out is not None:
+        check_writable(Path(out))  # before flying a single episode
     seeds = [seed + i for i in range(episodes)]
     rows: list[dict] = []
     all_metrics: dict[tuple[str, str], list[EpisodeMetrics]] = {}
@@ -280,9 +286,28 @@ def evaluate(
         bar.close()
     files: dict[str, Path] = {}
     if out is not None:
-        files = write_outputs(Path(out), rows, all_metrics, all_trajs, plots=plots,
-                              header=_header(scenario, episodes, seed, max_cycles, env_options))
+        try:
+            files = write_outputs(Path(out), rows, all_metrics, all_trajs, plots=plots,
+                                  header=_header(scenario, episodes, seed, max_cycles, env_options))
+        except OSError as exc:  # keep the results: print the table, then say what failed
+            if log is not None:
+                log(markdown_table(rows))
+            raise OSError(f"could not write the evaluation results to {out} ({exc}); the table is printed above"
+                          ) from exc
     return EvaluationResult(rows, all_metrics, all_trajs, files)
+
+
+def check_writable(out: Path) -> None:
+    """Create ``out`` and write a probe file into it, or raise ``OSError`` saying that ``out`` is not writable."""
+    import tempfile
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise OSError(f"output folder {str(out)!r} is not writable: {reason}") from exc
 
 
 def _header(scenario: Any, episodes: int, seed: int, max_cycles: int | None, env_options: dict | None) -> str:
@@ -302,6 +327,7 @@ COLUMNS = [
     ("final_rms_cm", "final RMS error [cm]", "{:.2f}"),
     ("connected_pct", "connected [% steps]", "{:.1f}"),
     ("speed_violation_pct", "speed violations [% steps]", "{:.2f}"),
+    ("peak_speed", "peak follower speed [m/s]", "{:.3f}"),
     ("effort", "control effort", "{:.2e}"),
     ("follower_compute_ms", "follower compute [ms/step]", "{:.4f}"),
     ("leader_compute_ms", "leader compute [ms/step]", "{:.4f}"),

@@ -17,6 +17,7 @@ import numpy as np
 
 import formation_env
 from baselines import plots
+from baselines.cli_options import check_scenario, solver_choice
 from baselines.rollout import FORMATION_THRESHOLD, Trajectory, run_episode
 
 # The paper's ACADO solve times [ms] (mean, min, max), section 5, Intel i7-8750H.
@@ -93,9 +94,12 @@ def table(results: dict[str, tuple[Trajectory, float]]) -> str:
 @click.command("paper")
 @click.option("--out", default="out/paper", show_default=True, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--solver", default="fast", show_default=True, help="NMPC solver: fast (default) or ipopt.")
-@click.option("--max-cycles", default=None, type=int, help="Episode length in steps (default 800 = 40 s).")
-@click.option("--scenario", "scenarios", multiple=True, default=("paper-2", "paper-5"), show_default=True)
+@click.option("--solver", default="fast", show_default=True, type=solver_choice,
+              help="NMPC solver: fast (default), ipopt, rti (compiled SQP-RTI, no fallback) or auto (= fast).")
+@click.option("--max-cycles", default=None, type=click.IntRange(min=1),
+              help="Episode length in steps (default 800 = 40 s).")
+@click.option("--scenario", "scenarios", multiple=True, default=("paper-2", "paper-5"), show_default=True,
+              callback=check_scenario)
 def paper_command(out: Path, seed: int, solver: str, max_cycles: int | None, scenarios: tuple[str, ...]) -> None:
     """Reproduce section 5: paper-2 and paper-5 with the NMPC policies; figures 2-6 and the timing table."""
     out.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,7 @@ class Trajectory:
         slots: desired follower positions x_L - chi_hat_{F_i L} (K + 1, M, 3) [m].
         formation_error: ||chi_hat_{F_i L} - chi_{F_i L}|| per follower (K + 1, M) [m].
         bearing_error: ||beta_hat_{F_i L} - beta_{F_i L}|| per follower (K + 1, M) (unit vectors).
-        leader_error: ||e_LF|| of eq. 9a (sum over followers) (K + 1,) [m].
+        leader_error: ||e_LF|| of eq. 9a, the sum over the followers the leader sees (N_L: inside r) (K + 1,) [m].
         velocity_error: ||e_v|| per agent (K + 1, M + 1) [m/s].
         speed: ||v|| per agent (K + 1, M + 1) [m/s].
         connected: follower within the leader's radius (K + 1, M).
@@ -111,7 +111,8 @@ def run_episode(
         states = base.true_states()
         rot_L = rotation_matrix(states[0, 6:10])
         chi_LF = (positions[1:] - positions[0]) @ rot_L  # R_L^T (x_F - x_L), row-wise
-        rec["lead"].append(np.linalg.norm(np.sum(-chi_hat - chi_LF, axis=0)))
+        seen = np.array([infos[a]["connected"] for a in agents[1:]], dtype=bool)  # N_L of eq. 9a
+        rec["lead"].append(np.linalg.norm(np.sum((-chi_hat - chi_LF)[seen], axis=0)))
         rec["vel"].append([infos[a]["velocity_error"] for a in agents])
         rec["speed"].append([infos[a]["speed"] for a in agents])
         rec["conn"].append([infos[a]["connected"] for a in agents[1:]])

@@ -60,7 +60,7 @@ from formation_env import dynamics, sensing
 from formation_env.communication import BroadcastChannel, broadcast_message
 from formation_env.config import EnvConfig
 from formation_env.observations import ObservationBuilder, ObservationLayout
-from formation_env.rewards import input_scale, stage_costs
+from formation_env.rewards import input_scale, slot_errors, stage_costs
 from formation_env.scenarios import ReferenceTable, Scenario, make_scenario
 from formation_env.termination import DISCONNECTED, STATE_BOUNDS, UNDEFINED_COST, termination_reason
 from formation_env.validation import check_int
@@ -244,9 +244,7 @@ class FormationParallelEnv(ParallelEnv):
             cost[:] = self._crash_penalty
         np.maximum(speed - self._v_max, 0.0, out=violation)
         ages[0], ages[1:] = 0.0, ch.age
-        slot_offset = states[0, 0:3] - self._chi_hat_FL - states[1:, 0:3]  # inertial slot error (R_hat = I)
-        slot[1:] = np.sqrt(np.einsum("ij,ij->i", slot_offset, slot_offset))
-        slot[0] = np.sqrt(np.mean(slot[1:] ** 2))
+        slot_errors(states, self._chi_hat_FL, slot)
         if not reason and self.config.terminate_on_disconnect and not visible.all():
             reason = DISCONNECTED
         agents = self.possible_agents

@@ -217,3 +217,20 @@ def stage_costs(
         cost[0] += sq_sum
     cost[0] += disconnect * n_lost
     formation_error[0] = np.sqrt(leader_form / m)
+
+
+@numba.njit(cache=True)
+def slot_errors(states: np.ndarray, chi_hat_FL: np.ndarray, out: np.ndarray) -> None:
+    """Inertial distance of each follower to its slot, ||x_L - chi_hat_{F_i L} - x_{F_i}|| (R_hat = I, section 5),
+    into ``out[1:]``, and their RMS into ``out[0]`` [m]. Unlike the body-frame error of eq. 9b it sees a follower
+    that is yawed by psi on the slot rotated by psi about the leader."""
+    m = states.shape[0] - 1
+    total = 0.0
+    for i in range(m):
+        e0 = states[0, 0] - chi_hat_FL[i, 0] - states[i + 1, 0]
+        e1 = states[0, 1] - chi_hat_FL[i, 1] - states[i + 1, 1]
+        e2 = states[0, 2] - chi_hat_FL[i, 2] - states[i + 1, 2]
+        sq = e0 * e0 + e1 * e1 + e2 * e2
+        out[i + 1] = np.sqrt(sq)
+        total += sq
+    out[0] = np.sqrt(total / m)

@@ -270,16 +270,25 @@ class ReferenceTable:
 
     def window(self, k: int, n: int) -> np.ndarray:
         """Rows k .. k + n - 1, shape (n, 3) (a view: do not modify)."""
-        if k < 0 or k + n > self.n_steps:
-            raise IndexError(f"reference rows {k}..{k + n - 1} outside 0..{self.n_steps - 1}")
-        if k < self._start or k + n > self._start + len(self._rows):
-            self._start = k
-            self._rows = self.scenario.reference_table(min(self.n_steps - k, self.chunk), start=k)
-        return self._rows[k - self._start : k - self._start + n]
+        i = k - self._start
+        if i < 0 or i + n > len(self._rows):
+            self._load(k, n)
+            i = 0
+        return self._rows[i : i + n]
 
     def at(self, k: int) -> np.ndarray:
         """v_hat at step k, shape (3,)."""
-        return self.window(k, 1)[0]
+        i = k - self._start
+        if i < 0 or i >= len(self._rows):
+            self._load(k, 1)
+            i = 0
+        return self._rows[i]
+
+    def _load(self, k: int, n: int) -> None:
+        if k < 0 or k + n > self.n_steps:
+            raise IndexError(f"reference rows {k}..{k + n - 1} outside 0..{self.n_steps - 1}")
+        self._start = k
+        self._rows = self.scenario.reference_table(min(self.n_steps - k, self.chunk), start=k)
 
 
 PAPER_2_OFFSETS = ((0.0, -1.0, 0.0), (0.0, 1.0, 0.0))

@@ -7,28 +7,29 @@ from dataclasses import fields
 
 import click
 
+from baselines.cli_options import check_scenario
 from baselines.ppo.train import TrainConfig
 
 _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not f.default_factory}
 
 
 @click.command("train")
-@click.option("--scenario", default="paper-2", show_default=True, help="Built-in scenario.")
-@click.option("--timesteps", type=int, default=_DEFAULTS["timesteps"], show_default=True,
+@click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario, help="Built-in scenario.")
+@click.option("--timesteps", type=click.IntRange(min=1), default=_DEFAULTS["timesteps"], show_default=True,
               help="Total training steps (summed over follower slots); with --resume, the new total.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Run folder, e.g. runs/NAME.")
 @click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
 @click.option("--leader", type=click.Choice(["pd", "nmpc"]), default="pd", show_default=True,
               help="Fixed leader policy during training.")
-@click.option("--n-envs", type=int, default=_DEFAULTS["n_envs"], show_default=True,
+@click.option("--n-envs", type=click.IntRange(min=1), default=_DEFAULTS["n_envs"], show_default=True,
               help="Formations stepped side by side in this process (each gives M follower slots).")
-@click.option("--n-workers", type=int, default=1, show_default=True,
+@click.option("--n-workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes the formations are split over (SubprocSharedFollowerVecEnv); 1 = in-process.")
 @click.option("--features", type=click.Choice(["relative", "raw"]), default="relative", show_default=True)
 @click.option("--normalize-obs/--no-normalize-obs", default=False, show_default=True,
               help="VecNormalize on the observations (statistics saved inside the policy).")
-@click.option("--bc-samples", type=int, default=0, show_default=True,
+@click.option("--bc-samples", type=click.IntRange(min=0), default=0, show_default=True,
               help="Behaviour-cloning warm start from the PD baseline on this many follower samples (0 = off).")
 @click.option("--log-std-init", type=float, default=_DEFAULTS["log_std_init"], show_default=True)
 @click.option("--learning-rate", type=float, default=_DEFAULTS["learning_rate"], show_default=True)
@@ -38,10 +39,12 @@ _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not 
               help="SB3 early stop of a rollout's epochs (0 = off).")
 @click.option("--crash-penalty", type=float, default=_DEFAULTS["crash_penalty"], show_default=True,
               help="Training-reward cost of a termination (flip, collision).")
-@click.option("--max-cycles", type=int, default=None, help="Training episode length (default: the scenario's).")
-@click.option("--checkpoint-every", type=int, default=_DEFAULTS["checkpoint_every"], show_default=True)
-@click.option("--eval-every", type=int, default=_DEFAULTS["eval_every"], show_default=True)
-@click.option("--eval-episodes", type=int, default=_DEFAULTS["eval_episodes"], show_default=True)
+@click.option("--max-cycles", type=click.IntRange(min=1), default=None,
+              help="Training episode length (default: the scenario's).")
+@click.option("--checkpoint-every", type=click.IntRange(min=1), default=_DEFAULTS["checkpoint_every"],
+              show_default=True)
+@click.option("--eval-every", type=click.IntRange(min=1), default=_DEFAULTS["eval_every"], show_default=True)
+@click.option("--eval-episodes", type=click.IntRange(min=1), default=_DEFAULTS["eval_episodes"], show_default=True)
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar.")
 def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_workers, features, normalize_obs,
                   bc_samples, log_std_init, learning_rate, lr_final_fraction, target_kl, crash_penalty, max_cycles,
@@ -66,11 +69,12 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
 @click.option("--controllers", default="nmpc,ppo,pd", show_default=True,
               help="Comma-separated follower controllers: nmpc, pd, ppo (the shipped policy), ppo:PATH (a policy "
                    "zip or a run folder), hover.")
-@click.option("--scenario", default="paper-2", show_default=True)
-@click.option("--episodes", type=int, default=20, show_default=True)
+@click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
+@click.option("--episodes", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Episodes use seeds seed .. seed+episodes-1.")
 @click.option("--out", "out", default="evaluation", show_default=True, type=click.Path(file_okay=False))
-@click.option("--max-cycles", type=int, default=None, help="Episode length (default: the scenario's).")
+@click.option("--max-cycles", type=click.IntRange(min=1), default=None,
+              help="Episode length (default: the scenario's).")
 @click.option("--leaders", default=None,
               help="Comma-separated leaders (nmpc, pd); default: nmpc,pd when the NMPC is available, else pd.")
 @click.option("--no-plots", is_flag=True, help="Write the tables only.")
@@ -83,7 +87,7 @@ def evaluate_command(controllers, scenario, episodes, seed, out, max_cycles, lea
         result = evaluate(controllers, scenario=scenario, episodes=episodes, seed=seed, out=out,
                           max_cycles=max_cycles, leaders=leaders, plots=not no_plots, progress=progress,
                           log=click.echo)
-    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+    except (ValueError, RuntimeError, OSError) as exc:  # OSError: --out not writable (FileNotFoundError too)
         raise click.ClickException(str(exc)) from exc
     click.echo(result.files["table_md"].read_text())
     for name, path in result.files.items():
