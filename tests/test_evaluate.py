@@ -110,3 +110,45 @@ def test_evaluate_nmpc_short_episode(tmp_path):
     assert {(r["controller"], r["leader"]) for r in res.rows} >= {("nmpc", "nmpc"), ("ppo", "pd")}
     nmpc_row = next(r for r in res.rows if r["controller"] == "nmpc")
     assert nmpc_row["follower_compute_ms"] > 0
+
+
+def test_unwritable_out_fails_before_flying_with_a_clear_error(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from baselines.ppo.commands import evaluate_command
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    flown = []
+    real = ev.run_episode
+    monkeypatch.setattr(ev, "run_episode", lambda *a, **k: flown.append(1) or real(*a, **k))
+    with pytest.raises(OSError, match="output folder .* is not writable"):
+        ev.evaluate("pd", episodes=2, max_cycles=5, leaders="pd", out=blocker / "results", log=None)
+    assert flown == []  # not a single episode flown
+    res = CliRunner().invoke(evaluate_command, ["--controllers", "pd", "--leaders", "pd", "--episodes", "1",
+                                                "--max-cycles", "5", "--out", str(blocker / "r"), "--no-progress"])
+    assert res.exit_code == 1 and "Error: output folder" in res.output and "not writable" in res.output
+    assert "Traceback" not in res.output and flown == []
+
+
+def test_a_failed_write_keeps_the_table(tmp_path, monkeypatch):
+    lines = []
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ev, "write_outputs", full_disk)
+    with pytest.raises(OSError, match="could not write the evaluation results.*No space left"):
+        ev.evaluate("pd", episodes=1, max_cycles=5, leaders="pd", out=tmp_path / "r", log=lines.append)
+    assert any(line.startswith("| controller | leader |") for line in lines)  # the results are printed
+
+
+def test_peak_follower_speed_is_measured(tmp_path):
+    res = ev.evaluate("pd,hover", episodes=2, max_cycles=40, leaders="pd", out=tmp_path, plots=False, log=None)
+    for row, trajs in zip(res.rows, res.trajectories.values()):
+        assert row["peak_speed"] == max(float(t.speed[:, 1:].max()) for t in trajs)
+    assert res.rows[0]["peak_speed"] > 0.02 and res.rows[1]["peak_speed"] == 0.0  # pd moves, hover stays at rest
+    for metrics, trajs in zip(res.episodes.values(), res.trajectories.values()):
+        assert [m.peak_speed for m in metrics] == [float(t.speed[:, 1:].max()) for t in trajs]
+    md = (tmp_path / "table.md").read_text()
+    assert "peak follower speed [m/s]" in md and f"{res.rows[0]['peak_speed']:.3f}" in md

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -128,3 +129,110 @@ def test_train_command_cli(tmp_path):
     assert res.exit_code == 0, res.output
     assert "resuming from" in res.output and read_meta(out / "policy.zip")["timesteps"] == 4096
     assert runner.invoke(evaluate_command, ["--help"]).exit_code == 0
+
+
+# ---------------------------------------------------------------- nothing lost on an interrupt
+
+
+class _SaveInterrupted:
+    """A model whose ``save`` writes the first bytes of a zip, then is interrupted (Ctrl-C mid-write)."""
+
+    num_timesteps = 4096
+
+    def save(self, target):
+        data = b"PK\x03\x04" + b"\0" * 18  # 22 bytes, as the issue found
+        if isinstance(target, (str, bytes)) or hasattr(target, "write_bytes"):
+            from pathlib import Path
+
+            Path(target).write_bytes(data)
+        else:
+            target.write(data)
+        raise KeyboardInterrupt
+
+    def get_env(self):
+        return None
+
+
+def test_an_interrupted_checkpoint_save_leaves_no_broken_file(tiny_run, tmp_path):
+    import shutil
+
+    from baselines.ppo.train import save_checkpoint
+
+    out, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(_SaveInterrupted(), tiny_config(), run)
+    names = sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert "ppo_0000004096.zip" not in names and not any(n.endswith(".partial") for n in names)
+    assert latest_checkpoint(run).name == "ppo_0000002048.zip"
+
+
+def test_resume_takes_the_newest_valid_checkpoint_and_names_the_broken_ones(tiny_run, tmp_path):
+    import shutil
+
+    out, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    newest = run / "checkpoints" / "ppo_0000002048.zip"
+    newest.write_bytes(newest.read_bytes()[:22])  # truncated by a kill
+    (run / "checkpoints" / "ppo_0000003000.zip").write_bytes(b"not a zip")
+    (run / "config.json").write_text('{"scenario": "pap')  # and the config was cut short too
+    messages = []
+    train(tiny_config(timesteps=2048), run, resume=True, progress_bar=False, log=messages.append)
+    text = "\n".join(messages)
+    assert "skipping broken checkpoint" in text and "ppo_0000003000.zip" in text and "ppo_0000002048.zip" in text
+    assert "config.json unreadable" in text
+    assert re.search(r"resuming from \S*ppo_0000001024\.zip \(1024 steps\)", text), text
+    assert read_meta(run / "policy.zip")["timesteps"] == 2048
+
+
+def test_a_second_ctrl_c_during_the_interrupt_checkpoint_waits_for_it(tmp_path, monkeypatch):
+    import os
+    import signal
+    import threading
+
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from baselines.ppo import train as train_module
+    from baselines.ppo.policy import policy_file_problem
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signals need the main thread")
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= 700:
+                raise KeyboardInterrupt
+            return True
+
+    real_save = train_module.save_policy
+
+    def save_with_second_ctrl_c(model, path, *args, **kwargs):
+        if "checkpoints" in str(path):
+            os.kill(os.getpid(), signal.SIGINT)  # the user presses Ctrl-C again while the checkpoint is written
+        return real_save(model, path, *args, **kwargs)
+
+    monkeypatch.setattr(train_module, "save_policy", save_with_second_ctrl_c)
+    run = tmp_path / "twice"
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_config(checkpoint_every=10_000, eval_every=10_000), run, progress_bar=False,
+              log=lambda *_: None, callbacks=[Interrupt()])
+    ckpt = latest_checkpoint(run)
+    assert ckpt is not None and policy_file_problem(ckpt) is None and 700 <= int(ckpt.stem.split("_")[1]) < 2048
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+
+
+def test_train_rejects_non_positive_timesteps(tmp_path):
+    with pytest.raises(ValueError, match="timesteps must be an integer >= 1"):
+        tiny_config(timesteps=0)
+    with pytest.raises(ValueError, match="n_envs"):
+        tiny_config(n_envs=0)
+    from click.testing import CliRunner
+
+    from baselines.ppo.commands import train_command
+
+    for value in ("0", "-100"):
+        res = CliRunner().invoke(train_command, ["--timesteps", value, "--out", str(tmp_path / "r"), "--no-progress"])
+        assert res.exit_code == 2 and "Invalid value for '--timesteps'" in res.output
+    assert not (tmp_path / "r").exists()

@@ -52,12 +52,16 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
     """Train a parameter-shared PPO follower policy (TensorBoard logs, checkpoints, --resume)."""
     from baselines.ppo.train import train
 
-    cfg = TrainConfig(scenario=scenario, timesteps=timesteps, seed=seed, leader=leader, n_envs=n_envs,
-                      n_workers=n_workers,
-                      features=features, normalize_obs=normalize_obs, bc_samples=bc_samples,
-                      log_std_init=log_std_init, learning_rate=learning_rate, lr_final_fraction=lr_final_fraction,
-                      target_kl=target_kl or None, crash_penalty=crash_penalty, max_cycles=max_cycles,
-                      checkpoint_every=checkpoint_every, eval_every=eval_every, eval_episodes=eval_episodes)
+    try:
+        cfg = TrainConfig(scenario=scenario, timesteps=timesteps, seed=seed, leader=leader, n_envs=n_envs,
+                          n_workers=n_workers,
+                          features=features, normalize_obs=normalize_obs, bc_samples=bc_samples,
+                          log_std_init=log_std_init, learning_rate=learning_rate,
+                          lr_final_fraction=lr_final_fraction, target_kl=target_kl or None,
+                          crash_penalty=crash_penalty, max_cycles=max_cycles, checkpoint_every=checkpoint_every,
+                          eval_every=eval_every, eval_episodes=eval_episodes)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from exc
     try:
         path = train(cfg, out, resume=resume, progress_bar=progress, log=click.echo)
     except KeyboardInterrupt:

@@ -10,7 +10,9 @@ to the box. That costs a few microseconds per call, where ``model.predict`` cost
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import time
 import zipfile
 from pathlib import Path
@@ -26,19 +28,57 @@ SHIPPED_POLICY = SHIPPED_DIR / "paper2_follower_ppo.zip"
 
 
 def save_policy(model: Any, path: str | Path, meta: dict, obs_rms: Any = None) -> Path:
-    """``model.save(path)`` plus the metadata member (and ``obs_rms`` mean/var/clip if given)."""
+    """``model.save(path)`` plus the metadata member (and ``obs_rms`` mean/var/clip if given), atomically.
+
+    The whole zip, metadata included, is built in memory, written to ``<path>.partial`` and renamed onto ``path``:
+    an interruption at any moment leaves either the previous file or the complete new one, never a truncated one.
+    """
     path = Path(path)
     if path.suffix != ".zip":
         path = path.with_suffix(".zip")
     path.parent.mkdir(parents=True, exist_ok=True)
-    model.save(path)
+    buffer = io.BytesIO()
+    model.save(buffer)
     meta = dict(meta)
     if obs_rms is not None:
         meta["obs_norm"] = {"mean": obs_rms.mean.tolist(), "var": obs_rms.var.tolist(),
                             "clip": float(meta.get("clip_obs", 10.0)), "epsilon": 1e-8}
-    with zipfile.ZipFile(path, "a") as zf:
+    with zipfile.ZipFile(buffer, "a") as zf:
         zf.writestr(META_NAME, json.dumps(meta, indent=1))
+    write_atomic(path, buffer.getvalue())
     return path
+
+
+def write_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``<path>.partial``, flush it to disk, then rename it onto ``path`` (atomic on POSIX)."""
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    try:
+        with partial.open("wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+    return path
+
+
+def policy_file_problem(path: str | Path) -> str | None:
+    """Why ``path`` is not a complete saved policy (None if it is): not a zip, a bad CRC, members missing."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+            if bad is not None:
+                return f"member {bad} is corrupt"
+            names = set(zf.namelist())
+            missing = {"data", "policy.pth", META_NAME} - names
+            if missing:
+                return f"members {sorted(missing)} missing"
+            json.loads(zf.read(META_NAME))
+    except (OSError, zipfile.BadZipFile, ValueError, EOFError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+    return None
 
 
 def read_meta(path: str | Path) -> dict:

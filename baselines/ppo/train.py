@@ -13,20 +13,25 @@ The run folder holds::
     training_curve.png          training return and evaluation formation error against timesteps
     profile.json                wall time split (env stepping vs. the rest), from the adapter's timers
 
-``--resume`` continues from the newest checkpoint (same config; ``--timesteps`` is the new total). Saved policies are
-self-contained (``baselines.ppo.policy``). Optional warm start (``bc_samples > 0``): before PPO, the actor is fitted
-to the simple baseline's actions (behaviour cloning on PD rollouts with perturbed actions, DART-style) and the critic
-to the discounted training returns of those rollouts; PPO then improves on it.
+``--resume`` continues from the newest *valid* checkpoint (same config; ``--timesteps`` is the new total), and says
+which broken ones it skipped. Every file is written atomically (a temporary file renamed into place, the metadata
+inside the zip), and a second Ctrl-C while a checkpoint is being written waits until it is complete, so an
+interruption never leaves a truncated checkpoint. Saved policies are self-contained (``baselines.ppo.policy``).
+Optional warm start (``bc_samples > 0``): before PPO, the actor is fitted to the simple baseline's actions (behaviour
+cloning on PD rollouts with perturbed actions, DART-style) and the critic to the discounted training returns of those
+rollouts; PPO then improves on it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
 import re
 import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -41,7 +46,7 @@ from baselines.ppo.adapters import (
     make_fixed_policies,
 )
 from baselines.ppo.features import FollowerFeatures
-from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, save_policy
+from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, policy_file_problem, save_policy, write_atomic
 
 CHECKPOINT_RE = re.compile(r"ppo_(\d+)\.zip$")
 
@@ -109,6 +114,15 @@ class TrainConfig:
     eval_episodes: int = 8
     threads: int = 1
 
+    def __post_init__(self) -> None:
+        for name in ("timesteps", "n_envs", "n_workers", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
+                     "eval_every", "eval_episodes", "threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {value!r}")
+        if isinstance(self.bc_samples, bool) or not isinstance(self.bc_samples, int) or self.bc_samples < 0:
+            raise ValueError(f"TrainConfig.bc_samples must be an integer >= 0, got {self.bc_samples!r}")
+
     def reward(self) -> TrainReward:
         return TrainReward(env_clip=self.env_clip, alive_bonus=self.alive_bonus, formation_l1=self.formation_l1,
                            crash_penalty=self.crash_penalty)
@@ -135,13 +149,51 @@ class LinearLR:
         return self.end + (self.start - self.end) * progress_remaining
 
 
-def latest_checkpoint(out: str | Path) -> Path | None:
-    """The newest ``checkpoints/ppo_<steps>.zip`` of a run folder, or None."""
+def latest_checkpoint(out: str | Path, log=None) -> Path | None:
+    """The newest complete ``checkpoints/ppo_<steps>.zip`` of a run folder, or None.
+
+    Broken checkpoints (truncated, not a zip, metadata missing) are skipped; ``log`` (if given) is told which and why.
+    """
     folder = Path(out) / "checkpoints"
     if not folder.is_dir():
         return None
-    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := CHECKPOINT_RE.search(p.name))]
-    return max(found)[1] if found else None
+    found = sorted(((int(m.group(1)), p) for p in folder.iterdir() if (m := CHECKPOINT_RE.search(p.name))),
+                   reverse=True)
+    for _, path in found:
+        problem = policy_file_problem(path)
+        if problem is None:
+            return path
+        if log is not None:
+            log(f"skipping broken checkpoint {path}: {problem}")
+    return None
+
+
+@contextlib.contextmanager
+def interrupts_deferred(log=None):
+    """Hold Ctrl-C / SIGTERM until the block is done (e.g. a checkpoint being written), then raise
+    ``KeyboardInterrupt`` if one came. Outside the main thread (no signal handlers there) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+
+    def hold(signum, frame):
+        received.append(signum)
+        if log is not None:
+            log("interrupt received: finishing the checkpoint first")
+
+    old = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if received:
+        raise KeyboardInterrupt
+
+
+def _write_json_atomic(path: Path, data: dict) -> None:
+    write_atomic(path, json.dumps(data, indent=1).encode())
 
 
 def _timed(venv: Any) -> Any:
@@ -257,7 +309,8 @@ def _callbacks(cfg: TrainConfig, out: Path):
         def _on_step(self) -> bool:
             n = self.model.num_timesteps
             if n >= self.next_ckpt:
-                save_checkpoint(self.model, cfg, out)
+                with interrupts_deferred():
+                    save_checkpoint(self.model, cfg, out)
                 self.next_ckpt += cfg.checkpoint_every
             if n >= self.next_eval:
                 self.evaluate()
@@ -302,9 +355,10 @@ def _callbacks(cfg: TrainConfig, out: Path):
                       flush=True)
             if score < self.best:
                 self.best = score
-                save_policy(self.model, out / "best_policy.zip", _meta(cfg, self.model.num_timesteps),
-                            _obs_rms(self.training_env))
-                (out / "best.json").write_text(json.dumps({"score": score, "timesteps": self.model.num_timesteps}))
+                with interrupts_deferred():
+                    save_policy(self.model, out / "best_policy.zip", _meta(cfg, self.model.num_timesteps),
+                                _obs_rms(self.training_env))
+                    _write_json_atomic(out / "best.json", {"score": score, "timesteps": self.model.num_timesteps})
 
     return FormationCallback()
 
@@ -423,23 +477,26 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
           log=print, callbacks: list | None = None) -> Path:
     """Train (or resume) a run in ``out``; returns the path of the final ``policy.zip``.
 
-    An interruption (Ctrl-C, SIGTERM) writes a checkpoint first, then re-raises ``KeyboardInterrupt``;
-    ``resume=True`` continues from the newest checkpoint. ``callbacks``: extra SB3 callbacks.
+    An interruption (Ctrl-C, SIGTERM) writes a checkpoint first (a further Ctrl-C waits until it is complete),
+    then re-raises ``KeyboardInterrupt``; ``resume=True`` continues from the newest valid checkpoint.
+    ``callbacks``: extra SB3 callbacks.
     """
     import torch
     from stable_baselines3 import PPO
 
+    if cfg.timesteps < 1:  # TrainConfig checks too; a config changed after construction
+        raise ValueError(f"timesteps must be >= 1, got {cfg.timesteps}")
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ckpt = latest_checkpoint(out) if resume else None
+    ckpt = latest_checkpoint(out, log=log) if resume else None
     if resume and ckpt is None:
-        log(f"no checkpoint in {out / 'checkpoints'}; starting a new run")
+        log(f"no valid checkpoint in {out / 'checkpoints'}; starting a new run")
     if ckpt is not None:
-        saved = TrainConfig.from_dict(json.loads((out / "config.json").read_text()))
+        saved = _saved_config(out, ckpt, log)
         saved.timesteps = cfg.timesteps
         cfg = saved
-    (out / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    _write_json_atomic(out / "config.json", asdict(cfg))
 
     start_wall = time.time()
     if ckpt is not None:
@@ -478,7 +535,11 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
                         progress_bar=progress_bar)
     except KeyboardInterrupt:
         interrupted = True
-        path = save_checkpoint(model, cfg, out)
+        try:
+            with interrupts_deferred(log):  # a second Ctrl-C must not cut this checkpoint short
+                path = save_checkpoint(model, cfg, out)
+        except KeyboardInterrupt:
+            pass  # it came during the save, which completed; we are stopping anyway
         log(f"interrupted at {model.num_timesteps} steps; checkpoint {path}; continue with --resume")
     finally:
         if old_handler is not None:
@@ -492,12 +553,13 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
                "env_share": (raw.timers["env_step"] + raw.timers["env_reset"]) / max(learn_s, 1e-9), **share,
                "vec_steps": raw.env_steps, "timesteps": int(model.num_timesteps),
                "total_wall_s": time.time() - start_wall, **bc_stats}
-    (out / "profile.json").write_text(json.dumps(profile, indent=1))
+    _write_json_atomic(out / "profile.json", profile)
     if interrupted:
         venv.close()
         raise KeyboardInterrupt
-    save_checkpoint(model, cfg, out)
-    final = save_policy(model, out / "policy.zip", _meta(cfg, model.num_timesteps), _obs_rms(venv))
+    with interrupts_deferred(log):
+        save_checkpoint(model, cfg, out)
+        final = save_policy(model, out / "policy.zip", _meta(cfg, model.num_timesteps), _obs_rms(venv))
     try:
         plot_training_curve(out)
     except Exception as exc:  # plotting is optional (matplotlib)
@@ -507,6 +569,17 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
         f"{100 * profile['env_share']:.1f} %, leader {100 * profile['leader_share']:.1f} %, features "
         f"{100 * profile['features_share']:.1f} %, whole adapter {100 * profile['adapter_share']:.1f} %)")
     return final
+
+
+def _saved_config(out: Path, ckpt: Path, log) -> TrainConfig:
+    """The run's ``config.json``, or (if that is missing or broken) the config saved inside the checkpoint."""
+    from baselines.ppo.policy import read_meta
+
+    try:
+        return TrainConfig.from_dict(json.loads((out / "config.json").read_text()))
+    except (OSError, ValueError, TypeError) as exc:
+        log(f"config.json unreadable ({exc}); using the config saved in {ckpt.name}")
+        return TrainConfig.from_dict(read_meta(ckpt)["train_config"])
 
 
 def plot_training_curve(out: str | Path, path: str | Path | None = None, title: str | None = None) -> Path:
