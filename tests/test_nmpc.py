@@ -1,11 +1,13 @@
 """NMPC reference policies (issue 3): convergence, fallbacks, locality, and the fast solver against IPOPT."""
 
-import time
+import types
 
 import numpy as np
 import pytest
 
 pytest.importorskip("casadi")
+
+from _util import check_acts_from_own_observation  # noqa: E402
 
 import formation_env  # noqa: E402
 from baselines.nmpc import (  # noqa: E402
@@ -129,13 +131,24 @@ def test_failed_ipopt_solve_is_reported_and_safe():
     assert "Maximum_Iterations" in ctrl.last_stats["status"]
 
 
-def test_compiled_code_is_cached():
-    FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
-    t0 = time.perf_counter()
+def test_compiled_code_is_cached(monkeypatch):
+    first = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
+    if not first.solver.compiled:
+        pytest.skip("no C compiler: nothing is compiled, nothing cached")
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError(f"the C compiler ran again: {args[0] if args else kwargs}")
+
+    monkeypatch.setattr(core, "subprocess", types.SimpleNamespace(run=no_compiler))  # a cache hit never compiles
     again = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
-    assert time.perf_counter() - t0 < 2.0
-    if again.solver.compiled:
-        assert again.solver.build_info["cached"] in ("memory", "disk")
+    assert again.solver.compiled and again.solver.build_info["cached"] == "memory"
+    monkeypatch.setattr(core, "_FUNCTION_CACHE", {})  # a new process: the libraries come from the disk cache
+    from_disk = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
+    assert from_disk.solver.compiled and from_disk.solver.build_info["cached"] == "disk"
+    np.testing.assert_array_equal(again.solve(hover_state((0.3, 1.35, 0.15)), [-0.3, -1.35, -0.15], np.zeros(3),
+                                              np.zeros(3)),
+                                  from_disk.solve(hover_state((0.3, 1.35, 0.15)), [-0.3, -1.35, -0.15], np.zeros(3),
+                                                  np.zeros(3)))
 
 
 def test_no_compiler_falls_back(monkeypatch):
@@ -160,17 +173,11 @@ def _env(scenario="paper-2", max_cycles=200, **options):
 
 
 def test_make_policies_act_in_action_space_from_own_observation_only():
-    env_a, env_b = _env(), _env()
-    pol_a, pol_b = make_policies(env_a), make_policies(env_b)
-    obs_a, _ = env_a.reset(seed=1)
-    env_b.reset(seed=2)  # a different world: policies built on it must not read it
-    for agent, obs in obs_a.items():
-        a1 = pol_a[agent](obs)
-        a2 = pol_b[agent](obs)
-        assert a1.dtype == np.float32 and a1.shape == (4,)
-        assert env_a.action_space(agent).contains(a1)
-        np.testing.assert_array_equal(a1, a2)
-        assert {"solve_time", "iterations", "status", "cost", "fallback"} <= set(pol_a[agent].last_stats)
+    env = _env()
+    policies = make_policies(env)
+    check_acts_from_own_observation(env, policies, seed=1)  # see tests/_util.py: it fails for a cheating policy
+    for agent in env.possible_agents:
+        assert {"solve_time", "iterations", "status", "cost", "fallback"} <= set(policies[agent].last_stats)
 
 
 def test_paper2_closed_loop_reaches_formation():

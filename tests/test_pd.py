@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from _util import check_acts_from_own_observation
 
 import formation_env
 from baselines.pd import make_pd_policies
@@ -20,10 +21,21 @@ def test_pd_reaches_formation_and_respects_speed_limit(scenario):
 
 
 def test_pd_action_depends_only_on_its_observation():
+    env = formation_env.parallel_env("paper-5")
+    check_acts_from_own_observation(env, make_pd_policies(env), seed=0)
+
+
+def test_the_own_observation_check_catches_a_policy_that_reads_the_env():
     env = formation_env.parallel_env("paper-2")
-    obs, _ = env.reset(seed=0)
     policies = make_pd_policies(env)
-    a = policies["follower_1"](obs["follower_1"])
-    env.reset(seed=5)  # a different global situation, same local observation -> same action
-    assert np.array_equal(policies["follower_1"](obs["follower_1"].copy()), a)
-    assert a.dtype == np.float32 and env.action_space("follower_1").contains(a)
+    honest = policies["follower_1"]
+
+    def cheating(obs):  # also reads the true state of the leader
+        return np.clip(honest(obs) + 0.1 * env.true_states()[0, 3:7], -1, 1).astype(np.float32)
+
+    policies["follower_1"] = cheating
+    with pytest.raises(AssertionError, match="follower_1: action depends on more than its own observation"):
+        check_acts_from_own_observation(env, policies, seed=0)
+    policies["follower_1"] = lambda obs: np.zeros(4, np.float32)  # ignores its observation
+    with pytest.raises(AssertionError, match="follower_1: action ignores its observation"):
+        check_acts_from_own_observation(env, policies, seed=0)
