@@ -16,7 +16,8 @@ Table columns (one row per controller and leader), over the episodes:
   default 40 s), mean over the episodes that did not crash [cm];
 * ``connected``: share of steps with every follower inside the leader's sensing radius;
 * ``speed violations``: share of follower steps with ||v|| > v_max (eq. 3);
-* ``peak speed``: the largest follower speed ||v|| of any step of any episode [m/s] (v_max = 0.1 m/s);
+* ``peak speed``: the largest follower speed ||v|| of any step of any episode [m/s] (v_max = 0.1 m/s); the
+  per-episode peak and its time [s] are in ``episodes.csv`` (``peak_speed``, ``peak_speed_time``);
 * ``effort``: mean over follower steps of ||e_u||^2, e_u = (u - u_hover) / u_scale (the input term of the reward);
 * ``compute``: wall time of one follower policy call [ms] (mean), and of the leader's;
 * ``crashes``: episodes that terminated (flip, collision) before the time limit.
@@ -140,6 +141,7 @@ class EpisodeMetrics:
     connected: float
     speed_violations: float
     peak_speed: float
+    peak_speed_time: float
     effort: float
     follower_compute_ms: float
     leader_compute_ms: float
@@ -171,6 +173,7 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         connected=float(np.mean(traj.connected.all(axis=1))),
         speed_violations=float(np.mean(traj.speed[1:, 1:] > v_max)),
         peak_speed=float(np.max(traj.speed[:, 1:])),
+        peak_speed_time=float(traj.t[np.argmax(np.max(traj.speed[:, 1:], axis=1))]),
         effort=float(np.mean(effort)),
         follower_compute_ms=float(np.mean(traj.compute_time[:, 1:]) * 1e3),
         leader_compute_ms=float(np.mean(traj.compute_time[:, 0]) * 1e3),

@@ -150,5 +150,8 @@ def test_peak_follower_speed_is_measured(tmp_path):
     assert res.rows[0]["peak_speed"] > 0.02 and res.rows[1]["peak_speed"] == 0.0  # pd moves, hover stays at rest
     for metrics, trajs in zip(res.episodes.values(), res.trajectories.values()):
         assert [m.peak_speed for m in metrics] == [float(t.speed[:, 1:].max()) for t in trajs]
+        for m, t in zip(metrics, trajs):
+            k = int(round(m.peak_speed_time / 0.05))
+            assert t.speed[k, 1:].max() == m.peak_speed
     md = (tmp_path / "table.md").read_text()
     assert "peak follower speed [m/s]" in md and f"{res.rows[0]['peak_speed']:.3f}" in md

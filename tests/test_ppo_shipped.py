@@ -31,3 +31,29 @@ def test_shipped_policy_reaches_the_formation_on_paper_2():
     assert traj.termination_reason == ""  # ran to the time limit
     assert np.isfinite(traj.time_to_formation())  # and holds every follower within 5 cm at the end
     assert traj.final_rms_error(5.0) < 0.05
+
+
+def test_the_readmes_quote_the_measured_peak_speed():
+    """The overshoot claim is the ``peak follower speed`` that ``evaluate`` wrote into the shipped table."""
+    import csv
+    from pathlib import Path
+
+    with (SHIPPED_DIR / "evaluate_table.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    peak = max(float(r["peak_speed"]) for r in rows if r["controller"] == "ppo")
+    for readme in (Path(__file__).resolve().parents[1] / "README.md", SHIPPED_DIR / "README.md"):
+        text = readme.read_text()
+        assert f"peak follower speed is {peak:.2f} m/s" in text, readme
+        assert "0.13 m/s" not in text, readme
+    table = (SHIPPED_DIR / "evaluate_table.md").read_text()
+    assert "peak follower speed [m/s]" in table and f"{peak:.3f}" in table
+
+
+def test_shipped_policy_peak_speed_on_seed_1():
+    from baselines.evaluate import episode_metrics
+
+    env = formation_env.parallel_env("paper-2")
+    traj = run_episode(env, make_ppo_policies(env, "shipped", leader="pd"), seed=1)
+    metrics = episode_metrics(traj, env, 1)
+    assert round(metrics.peak_speed, 3) == 0.280  # the figure the READMEs quote for seed 1
+    assert 0.3 <= metrics.peak_speed_time <= 0.5
