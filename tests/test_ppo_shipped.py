@@ -42,7 +42,7 @@ def test_the_readmes_quote_the_measured_peak_speed():
         rows = list(csv.DictReader(fh))
     peak = max(float(r["peak_speed"]) for r in rows if r["controller"] == "ppo")
     for readme in (Path(__file__).resolve().parents[1] / "README.md", SHIPPED_DIR / "README.md"):
-        text = readme.read_text()
+        text = " ".join(readme.read_text().split())  # as rendered: line breaks are spaces
         assert f"peak follower speed is {peak:.2f} m/s" in text, readme
         assert "0.13 m/s" not in text, readme
     table = (SHIPPED_DIR / "evaluate_table.md").read_text()
