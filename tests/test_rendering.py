@@ -192,6 +192,7 @@ def test_save_mp4(tmp_path: Path) -> None:
     assert read[0].shape == frames[0].shape
 
 
+@pytest.mark.slow  # a wall-clock bound: it failed at 113 ms under a load average of 5 on 2 cores
 def test_rgb_frame_speed() -> None:
     """The default 640x480 frame renders in well under 100 ms (target ~20-30 ms; loose bound for CI noise)."""
     import time
