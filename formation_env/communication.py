@@ -38,8 +38,10 @@ class CommConfig:
 
     def __post_init__(self) -> None:
         # option names (message_loss / message_delay) beside the field names, so an env user knows what to fix
-        check_real("CommConfig.loss_probability (option message_loss)", self.loss_probability, 0.0, 1.0)
-        check_int("CommConfig.delay_steps (option message_delay)", self.delay_steps, minimum=0, maximum=100_000)
+        object.__setattr__(self, "loss_probability", check_real("CommConfig.loss_probability (option message_loss)",
+                                                                 self.loss_probability, 0.0, 1.0))
+        object.__setattr__(self, "delay_steps", check_int("CommConfig.delay_steps (option message_delay)",
+                                                           self.delay_steps, minimum=0, maximum=100_000))
 
 
 def broadcast_message(leader_state: np.ndarray, v_hat_L: np.ndarray) -> np.ndarray:

@@ -46,9 +46,12 @@ class EnvConfig:
             check_bool(f"option {name}", getattr(self, name))
         if not isinstance(self.cost_weights, CostWeights):
             raise TypeError(f"option cost_weights must be a CostWeights, got {type(self.cost_weights).__name__}")
-        # validate the parts early, with their own messages
-        self.sensing_noise  # noqa: B018
-        self.comm  # noqa: B018
+        # validate the parts early, with their own messages, and keep the checked values (2.0 -> 2)
+        noise, comm = self.sensing_noise, self.comm
+        object.__setattr__(self, "range_noise_std", noise.range_std)
+        object.__setattr__(self, "bearing_noise_std", noise.bearing_std)
+        object.__setattr__(self, "message_loss", comm.loss_probability)
+        object.__setattr__(self, "message_delay", comm.delay_steps)
 
     @property
     def sensing_noise(self) -> SensingNoise:

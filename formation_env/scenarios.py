@@ -174,10 +174,14 @@ class Scenario:
             raise ValueError(f"Scenario {self.name!r}: chi_hat_FL contains non-finite values")
         object.__setattr__(self, "chi_hat_FL", tuple(tuple(float(c) for c in row) for row in chi))
         for name in ("sensing_radius", "delta", "collision_distance"):
-            check_real(f"Scenario {self.name!r}: {name}", getattr(self, name), low=0.0, low_open=True)
-        check_real(f"Scenario {self.name!r}: max_tilt_deg", self.max_tilt_deg, 0.0, 180.0, low_open=True)
-        check_int(f"Scenario {self.name!r}: horizon", self.horizon, minimum=1, maximum=10_000)
-        check_int(f"Scenario {self.name!r}: max_cycles", self.max_cycles, minimum=1)
+            value = check_real(f"Scenario {self.name!r}: {name}", getattr(self, name), low=0.0, low_open=True)
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "max_tilt_deg", check_real(f"Scenario {self.name!r}: max_tilt_deg",
+                                                            self.max_tilt_deg, 0.0, 180.0, low_open=True))
+        object.__setattr__(self, "horizon", check_int(f"Scenario {self.name!r}: horizon", self.horizon, minimum=1,
+                                                      maximum=10_000))
+        object.__setattr__(self, "max_cycles", check_int(f"Scenario {self.name!r}: max_cycles", self.max_cycles,
+                                                         minimum=1))
         if not callable(self.v_hat):  # a constant reference velocity, e.g. v_hat=(0.04, 0, 0)
             object.__setattr__(self, "v_hat", ConstantVelocity(self.v_hat))
         reach = np.linalg.norm(chi, axis=1)

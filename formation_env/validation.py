@@ -20,9 +20,15 @@ def check_bool(name: str, value: Any) -> bool:
 
 
 def check_int(name: str, value: Any, minimum: int | None = None, maximum: int | None = None) -> int:
-    """``value`` as an int if it is an integer (not a bool, not a float such as 2.0 or 2.7) inside the bounds."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    """``value`` as an int if it is a whole number inside the bounds.
+
+    Integers and whole floats (``2.0``, ``1e7``) are accepted; a fraction (``2.7``, never truncated), a bool, a
+    string or anything else is a ``TypeError`` naming ``name``.
+    """
+    whole_float = isinstance(value, numbers.Real) and not isinstance(value, numbers.Integral) and (
+        np.isfinite(float(value)) and float(value).is_integer())
+    if isinstance(value, (bool, np.bool_)) or not (isinstance(value, numbers.Integral) or whole_float):
+        raise TypeError(f"{name} must be a whole number, got {value!r} ({type(value).__name__})")
     value = int(value)
     if minimum is not None and value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value!r}")

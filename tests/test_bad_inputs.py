@@ -139,8 +139,8 @@ def test_custom_scenario_any_followers_and_velocity():
 @pytest.mark.parametrize(
     "kwargs, error, match",
     [
-        (dict(message_delay=2.0), TypeError, "message_delay.*integer"),
-        (dict(message_delay="1"), TypeError, "message_delay.*integer"),
+        (dict(message_delay=2.5), TypeError, "message_delay.*whole number"),
+        (dict(message_delay="1"), TypeError, "message_delay.*whole number"),
         (dict(message_loss="0.1"), TypeError, "message_loss.*real number"),
         (dict(message_loss=True), TypeError, "message_loss.*real number"),
         (dict(range_noise_std="0.01"), TypeError, "range_noise_std.*real number"),
@@ -148,8 +148,9 @@ def test_custom_scenario_any_followers_and_velocity():
         (dict(include_position=1), TypeError, "include_position.*bool"),
         (dict(broadcast_position="no"), TypeError, "broadcast_position.*bool"),
         (dict(terminate_on_disconnect=None), TypeError, "terminate_on_disconnect.*bool"),
-        (dict(max_cycles=2.7), TypeError, "max_cycles.*integer"),
-        (dict(max_cycles="100"), TypeError, "max_cycles.*integer"),
+        (dict(max_cycles=2.7), TypeError, "max_cycles.*whole number"),
+        (dict(max_cycles="100"), TypeError, "max_cycles.*whole number"),
+        (dict(max_cycles=float("inf")), TypeError, "max_cycles.*whole number"),
         (dict(max_cycles=-5), ValueError, "max_cycles.*>= 1"),
         (dict(cost_weights="heavy"), TypeError, "cost_weights"),
     ],
@@ -162,18 +163,29 @@ def test_bad_option_values_are_named_at_construction(kwargs, error, match):
 @pytest.mark.parametrize(
     "fields, error, match",
     [
-        (dict(horizon=1.5), TypeError, "horizon must be an integer"),
+        (dict(horizon=1.5), TypeError, "horizon must be a whole number"),
         (dict(horizon=0), ValueError, "horizon must be >= 1"),
         (dict(max_tilt_deg=720.0), ValueError, "max_tilt_deg must be <= 180"),
         (dict(max_tilt_deg="60"), TypeError, "max_tilt_deg must be a real number"),
         (dict(sensing_radius="1.5"), TypeError, "sensing_radius must be a real number"),
-        (dict(max_cycles=10.5), TypeError, "max_cycles must be an integer"),
+        (dict(max_cycles=10.5), TypeError, "max_cycles must be a whole number"),
         (dict(params=formation_env.QuadrotorParams(mass=0.5), delta="0.05"), TypeError, "delta"),
     ],
 )
 def test_bad_scenario_fields_are_named(fields, error, match):
     with pytest.raises(error, match=match):
         custom_scenario("bad", [(0, 1.0, 0)], **fields)
+
+
+def test_whole_floats_are_counts():
+    env = formation_env.parallel_env("paper-2", max_cycles=3.0, message_delay=2.0)  # used to fail with a TypeError
+    assert env.max_cycles == 3 and type(env.max_cycles) is int
+    obs, _ = env.reset(seed=0)
+    while env.agents:
+        obs, *_ = env.step({a: np.zeros(4, np.float32) for a in env.agents})
+    assert env.observation_layout("follower_1").get(obs["follower_1"], "message_age")[0] == 2
+    sc = custom_scenario("h", [(0, 1.0, 0)], horizon=5.0)
+    assert sc.horizon == 5 and type(sc.horizon) is int
 
 
 def test_bad_quadrotor_and_weight_values_are_named():
@@ -193,7 +205,7 @@ def test_a_long_episode_builds_no_reference_table_up_front():
     import tracemalloc
 
     tracemalloc.start()
-    env = formation_env.parallel_env("paper-2", max_cycles=10**7)
+    env = formation_env.parallel_env("paper-2", max_cycles=1e7)  # as the issue wrote it
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert peak < 20e6, f"{peak / 1e6:.0f} MB at construction"  # the full table would be 240 MB
