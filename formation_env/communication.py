@@ -38,9 +38,9 @@ class CommConfig:
 
     def __post_init__(self) -> None:
         # option names (message_loss / message_delay) beside the field names, so an env user knows what to fix
-        object.__setattr__(self, "loss_probability", check_real("CommConfig.loss_probability (option message_loss)",
+        object.__setattr__(self, "loss_probability", check_real("option message_loss (CommConfig.loss_probability)",
                                                                  self.loss_probability, 0.0, 1.0))
-        object.__setattr__(self, "delay_steps", check_int("CommConfig.delay_steps (option message_delay)",
+        object.__setattr__(self, "delay_steps", check_int("option message_delay (CommConfig.delay_steps)",
                                                            self.delay_steps, minimum=0, maximum=100_000))
 
 

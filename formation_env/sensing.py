@@ -38,7 +38,7 @@ class SensingNoise:
 
     def __post_init__(self) -> None:
         for name, option in (("range_std", "range_noise_std"), ("bearing_std", "bearing_noise_std")):
-            object.__setattr__(self, name, check_real(f"SensingNoise.{name} (option {option})", getattr(self, name),
+            object.__setattr__(self, name, check_real(f"option {option} (SensingNoise.{name})", getattr(self, name),
                                                       low=0.0))
 
     @property
