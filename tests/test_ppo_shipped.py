@@ -57,3 +57,10 @@ def test_shipped_policy_peak_speed_on_seed_1():
     metrics = episode_metrics(traj, env, 1)
     assert round(metrics.peak_speed, 3) == 0.280  # the figure the READMEs quote for seed 1
     assert 0.3 <= metrics.peak_speed_time <= 0.5
+
+
+def test_shipped_policy_acts_from_its_own_observation_only():
+    from _util import check_acts_from_own_observation
+
+    env = formation_env.parallel_env("paper-2")
+    check_acts_from_own_observation(env, make_ppo_policies(env, "shipped", leader="pd"), seed=3)
