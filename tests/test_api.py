@@ -1,5 +1,6 @@
 """PettingZoo / Gymnasium API conformance, spaces, determinism, episode end."""
 
+import functools
 import pickle
 
 import numpy as np
@@ -21,8 +22,30 @@ def test_aec_api():
     api_test(formation_env.env("paper-2", max_cycles=60), num_cycles=100)
 
 
+class _SeededModule:
+    """``formation_env`` for PettingZoo's max_cycles_test with seeded resets and action sampling: with unseeded
+    full-box random actions a quad flips before step 4 now and then, and the test failed at random."""
+
+    @staticmethod
+    def _seeded(env, base):
+        for agent in base.possible_agents:
+            base.action_space(agent).seed(0)
+        env.reset = functools.partial(env.reset, seed=0)
+        return env
+
+    @classmethod
+    def parallel_env(cls, **kwargs):
+        env = formation_env.parallel_env(**kwargs)
+        return cls._seeded(env, env)
+
+    @classmethod
+    def env(cls, **kwargs):
+        env = formation_env.env(**kwargs)
+        return cls._seeded(env, env.unwrapped)
+
+
 def test_pettingzoo_max_cycles():
-    max_cycles_test(formation_env)  # parallel_env(max_cycles=) and env(max_cycles=) end exactly at max_cycles
+    max_cycles_test(_SeededModule)  # parallel_env(max_cycles=) and env(max_cycles=) end exactly at max_cycles
 
 
 def test_render_rgb_array_and_aec_render_test():
