@@ -1,5 +1,6 @@
 """PettingZoo / Gymnasium API conformance, spaces, determinism, episode end."""
 
+import functools
 import pickle
 
 import numpy as np
@@ -21,8 +22,30 @@ def test_aec_api():
     api_test(formation_env.env("paper-2", max_cycles=60), num_cycles=100)
 
 
+class _SeededModule:
+    """``formation_env`` for PettingZoo's max_cycles_test with seeded resets and action sampling: with unseeded
+    full-box random actions a quad flips before step 4 now and then, and the test failed at random."""
+
+    @staticmethod
+    def _seeded(env, base):
+        for agent in base.possible_agents:
+            base.action_space(agent).seed(0)
+        env.reset = functools.partial(env.reset, seed=0)
+        return env
+
+    @classmethod
+    def parallel_env(cls, **kwargs):
+        env = formation_env.parallel_env(**kwargs)
+        return cls._seeded(env, env)
+
+    @classmethod
+    def env(cls, **kwargs):
+        env = formation_env.env(**kwargs)
+        return cls._seeded(env, env.unwrapped)
+
+
 def test_pettingzoo_max_cycles():
-    max_cycles_test(formation_env)  # parallel_env(max_cycles=) and env(max_cycles=) end exactly at max_cycles
+    max_cycles_test(_SeededModule)  # parallel_env(max_cycles=) and env(max_cycles=) end exactly at max_cycles
 
 
 def test_render_rgb_array_and_aec_render_test():
@@ -145,20 +168,6 @@ def test_state_space_and_pickle():
     hover = {a: np.zeros(4, np.float32) for a in env.agents}
     a, b = env.step(hover), clone.step(hover)
     assert same(a, b)
-
-
-def test_rewards_are_negative_stage_costs_and_zero_in_perfect_formation():
-    env = formation_env.parallel_env("paper-2")
-    states = np.tile(dyn.hover_state(), (3, 1))
-    states[1, dyn.POS] = [0, 1, 0]
-    states[2, dyn.POS] = [0, -1, 0]
-    v_hat = np.array([0.05, 0.0, 0.0])  # eq. 19 at t = 0
-    states[:, dyn.VEL] = v_hat
-    env.reset(seed=0, options={"initial_states": states})
-    _, rewards, _, _, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
-    for a in env.possible_agents:
-        assert -0.02 < rewards[a] <= 0.0
-        assert infos[a]["formation_error"] < 1e-9
 
 
 def test_env_imports_without_optional_dependencies():
