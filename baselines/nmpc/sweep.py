@@ -49,7 +49,8 @@ OK_STATUSES = ("ok",)
 """``last_stats["status"]`` values counted as a good step (``solver.OcpSolver``: a plan that passed its check)."""
 
 KNOWN_STAT_KEYS = {"solve_time", "status", "fallback", "iterations", "cost", "fallbacks", "hover_fallbacks", "slow",
-                   "solver"}
+                   "solver", "detail", "degraded", "degraded_steps", "escalations", "fallbacks_total", "cost_shift",
+                   "merit", "alpha", "ratio", "step_inf", "soft_qps"}
 """``last_stats`` keys reported in their own columns (or ignored: running counters, the cost); any other key is
 summarised generically in the ``extra`` column."""
 
