@@ -134,11 +134,19 @@ def test_compiled_code_is_cached(monkeypatch):
     first = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
     if not first.solver.compiled:
         pytest.skip("no C compiler: nothing is compiled, so nothing is cached")
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError(f"the C compiler ran again: {args[0] if args else kwargs}")
+
+    monkeypatch.setattr(codegen.subprocess, "run", no_compiler)  # a cache hit never compiles
     again = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
-    assert again.solver.build_info["cached"] == "memory"
+    assert again.solver.compiled and again.solver.build_info["cached"] == "memory"
     monkeypatch.setattr(codegen, "_FUNCTION_CACHE", {})  # a new process: the library comes from the disk cache
     from_disk = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
-    assert from_disk.solver.build_info["cached"] == "disk"
+    assert from_disk.solver.compiled and from_disk.solver.build_info["cached"] == "disk"
+    xi = hover_state((0.3, 1.35, 0.15))
+    np.testing.assert_array_equal(again.solve(xi, -xi[:3], np.zeros(3), np.zeros(3)),
+                                  from_disk.solve(xi, -xi[:3], np.zeros(3), np.zeros(3)))
 
 
 def test_no_compiler_falls_back(monkeypatch):
