@@ -283,3 +283,21 @@ def test_connectivity_constraint_is_soft_and_on_by_default():
     assert make_policies(env, connectivity_margin=None)["leader"].controller.connectivity_radius is None
     with pytest.raises(ValueError, match="connectivity_margin"):
         make_policies(env, connectivity_margin=2.0)
+
+
+def test_leader_connectivity_row_costs_each_follower_beyond_the_bound():
+    from baselines.nmpc.weights import CONNECTIVITY_WEIGHT
+
+    m = 3
+    spec = leader_spec(PARAMS, m, CostWeights(), connectivity_radius=1.4)
+    chi_hat = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+    chi = chi_hat.copy()
+    chi[0, 1] = 1.6  # 0.2 m beyond the bound
+    chi[2, 0] = 1.5  # 0.1 m beyond, but not visible: ignored
+    z = np.concatenate([hover_state(), (chi_hat - chi).ravel()])
+    p = np.concatenate([[1.0, 1.0, 0.0], np.full(m, PARAMS.v_max), chi_hat.ravel()])
+    u = np.array([PARAMS.hover_thrust, 0.0, 0.0, 0.0])
+    r = np.asarray(spec.residual(z, u, p, np.zeros(3))).ravel()
+    assert r[-1] == pytest.approx(np.sqrt(CONNECTIVITY_WEIGHT) * 0.2, rel=1e-4)
+    r_inside = np.asarray(spec.residual(np.concatenate([hover_state(), np.zeros(3 * m)]), u, p, np.zeros(3))).ravel()
+    assert r_inside[-1] == 0.0

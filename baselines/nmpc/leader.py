@@ -50,6 +50,8 @@ from baselines.nmpc.ocp import OcpSpec, SolverOptions
 from baselines.nmpc.solver import OcpSolver
 from baselines.nmpc.weights import NmpcWeights, connectivity_residual, resolve_weights, sqrt_weight
 
+CONNECTIVITY_SMOOTHING = 1e-3  # residual units (sqrt(cost)); the merged connectivity row is smooth at 0
+
 DEFAULT_ALPHA = 0.5  # [1/m], eq. 13; see the module docstring for the choice
 _EPS = 1e-9
 SPEED_SMOOTHING = 0.01  # [m/s] ||v_L|| ~ sqrt(||v_L||^2 + eps^2) in eq. 13 (smooth at v_L = 0, see docstring)
@@ -98,7 +100,11 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
     )
     if connectivity_radius is not None:  # chi_LF_i = chi_hat_LF_i - e_i, masked by visibility
         chi = [p[2 * m + 3 * i: 2 * m + 3 * i + 3] - z[STATE_DIM + 3 * i: STATE_DIM + 3 * i + 3] for i in range(m)]
-        r = ca.vertcat(r, *[p[i] * connectivity_residual(chi[i], connectivity_radius) for i in range(m)])
+        excess = ca.vertcat(*[p[i] * connectivity_residual(chi[i], connectivity_radius) for i in range(m)])
+        # one row for all followers, ||excess|| smoothed at 0 as ||excess||^2 / sqrt(||excess||^2 + eps^2): the same
+        # cost (to eps^2 / 2), 1 row instead of M
+        sq = ca.dot(excess, excess)
+        r = ca.vertcat(r, sq / ca.sqrt(sq + CONNECTIVITY_SMOOTHING ** 2))
     residual = ca.Function("leader_r", [z, u, p, pk], [r])
     terminal = ca.Function("leader_rN", [z, p, pk], [sqrt_weight(weights, "q_N") * (pk - v)])  # 12d
     name = f"leader_M{m}_N{horizon}_{weights.leader_error_mode}" + ("" if connectivity_radius is None else "_conn")
