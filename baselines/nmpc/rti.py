@@ -105,6 +105,7 @@ class CondensedRti:
         self._ub_w = np.array([lim.thrust_max, 1.0, 1.0, lim.tau_z_max])
         self._scale = np.tile([lim.hover_thrust, 1.0, 1.0, lim.tau_z_max], self.N)
         self._lb_all, self._ub_all = np.tile(self._lb_w, self.N), np.tile(self._ub_w, self.N)
+        self._lb_u_all, self._ub_u_all = np.tile(lim.lbu, self.N), np.tile(lim.ubu, self.N)
         qp_data, merit = self._build_qp_data(), self._build_merit()
         if self.compiled:
             try:
@@ -136,14 +137,11 @@ class CondensedRti:
     def to_w(self, U: np.ndarray) -> np.ndarray:
         """Physical plan (N * 4) -> w coordinates, projected into the box (i.e. U into eq. 4's set)."""
         lim = self.spec.limits
-        plan = np.asarray(U, dtype=np.float64).reshape(-1, INPUT_DIM)
-        thrust = np.clip(plan[:, 0], 0.0, lim.thrust_max)
-        bound = np.maximum(thrust * lim.lever, 1e-12)
-        W = np.empty_like(plan)
-        W[:, 0] = thrust
-        W[:, 1:3] = np.clip(plan[:, 1:3] / bound[:, None], -1.0, 1.0)
-        W[:, 3] = np.clip(plan[:, 3], -lim.tau_z_max, lim.tau_z_max)
-        return W.reshape(-1)
+        W = np.minimum(np.maximum(np.asarray(U, dtype=np.float64), self._lb_u_all), self._ub_u_all)
+        plan = W.reshape(-1, INPUT_DIM)  # a view: the thrust is clipped, the torques are divided in place
+        bound = np.maximum(plan[:, 0] * lim.lever, 1e-12)[:, None]
+        plan[:, 1:3] = np.minimum(np.maximum(plan[:, 1:3] / bound, -1.0), 1.0)
+        return W
 
     def to_u(self, W: np.ndarray) -> np.ndarray:
         """w coordinates (N * 4) -> physical plan (inside eq. 4's set)."""
@@ -290,7 +288,10 @@ class CondensedRti:
     # ------------------------------------------------------------------------------------------------ runtime
     def penalty(self, vsq: np.ndarray) -> float:
         """The merit's speed penalty 2 sum_k (rho1 s_k + rho2 s_k^2 / 2), s_k = max(0, ||v_{k+1}||^2 - v_lim^2)."""
-        s = np.maximum(np.asarray(vsq) - self.speed_limit ** 2, 0.0)
+        s = vsq - self.speed_limit ** 2
+        if s.max() <= 0.0:  # the usual case: inside the limit
+            return 0.0
+        s = np.maximum(s, 0.0)
         return float(2.0 * (self.options.slack_l1 * s.sum() + 0.5 * self.options.slack_l2 * (s @ s)))
 
     def set_problem(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> None:
