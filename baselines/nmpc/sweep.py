@@ -39,11 +39,9 @@ from pathlib import Path
 import numpy as np
 
 import formation_env
+from baselines.rollout import FORMATION_THRESHOLD  # success threshold on every follower's error (5 cm)
 from formation_env.dynamics import QUAT, VEL, rotation_matrix
 from formation_env.scenarios import make_scenario
-
-FORMATION_THRESHOLD = 0.05
-"""Success threshold on every follower's formation error [m] (the same 5 cm as ``baselines.rollout``)."""
 
 OK_STATUSES = ("ok", "Solve_Succeeded")
 """``last_stats["status"]`` values counted as a good step: the RTI's ``ok`` and IPOPT's converged return status."""
