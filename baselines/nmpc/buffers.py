@@ -24,17 +24,21 @@ class BufferedFunction:
             if name not in self.ins:
                 self.ins[name] = np.zeros(fun.nnz_in(i))
         self.outs = {name: np.zeros(fun.nnz_out(i)) for i, name in enumerate(self.names_out)}
+        for array in (*self.ins.values(), *self.outs.values()):
+            if not (array.dtype == np.float64 and array.flags.c_contiguous):
+                raise ValueError("BufferedFunction arrays must be contiguous float64")
         self._buffer, _ = fun.buffer()
+        # bound once: the arrays are only ever written in place (``array[:] = ...``), never replaced
+        self._views = [memoryview(self.ins[name]) for name in self.names_in], \
+            [memoryview(self.outs[name]) for name in self.names_out]
+        for i, view in enumerate(self._views[0]):
+            self._buffer.set_arg(i, view)
+        for i, view in enumerate(self._views[1]):
+            self._buffer.set_res(i, view)
 
     def __call__(self) -> dict[str, np.ndarray]:
         """Evaluate on ``self.ins``; the results are in (and returned as) ``self.outs``."""
-        buf = self._buffer
-        # (re)bind the buffers each call: CasADi's FunctionBuffer does not always see in-place updates
-        for i, name in enumerate(self.names_in):
-            buf.set_arg(i, memoryview(self.ins[name]))
-        for i, name in enumerate(self.names_out):
-            buf.set_res(i, memoryview(self.outs[name]))
-        buf._eval()
+        self._buffer._eval()
         return self.outs
 
     def stats(self) -> dict:

@@ -54,9 +54,11 @@ def find_compiler() -> str | None:
     return None
 
 
-# Generated code: -O1 compiles 40 % faster than -O3 (leader-5: 8 s instead of 13 s) and ran as fast (its hot
-# loop, J^T J, is in the kernel, which gets -O3).
-CFLAGS = ("-O1", "-fPIC", "-shared")
+# Generated code: -O3. With the eq. 4 coordinates of issue 7 the QP data is the largest part of a solve, and -O3
+# evaluates it 15 % faster than -O1 for the paper-5 leader (0.47 against 0.55 ms CPU, min of 5 x 300 calls, same
+# run) for a longer first build (leader-5: about 30 s instead of 13 s on the shared machine; cached afterwards).
+# (-O1 had been chosen when both ran as fast; -O2 was no faster than -O1.)
+CFLAGS = ("-O3", "-fPIC", "-shared")
 KERNEL_CFLAGS = ("-O3", "-fPIC", "-shared")
 
 
