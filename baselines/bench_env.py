@@ -102,7 +102,7 @@ def _mpe(seconds: float) -> BenchRow:
     return BenchRow(f"mpe2 {module.__name__.rsplit('.', 1)[-1]} N=6 (random)", 6, rate, resets)
 
 
-def run_env_bench(seconds: float = 3.0) -> str:
+def run_env_bench(seconds: float = 3.0, batched: bool = True) -> str:
     """Run the benchmark and return its printed table."""
     formation_env.parallel_env("paper-5").reset(seed=0)  # compile the numba kernels outside the timing
     rows = [_ours(s, scale, seconds) for s in ("paper-2", "paper-5") for scale in (1.0, 0.05)]
@@ -119,4 +119,8 @@ def run_env_bench(seconds: float = 3.0) -> str:
                      f"{row.resets:7d} {ratio}")
     if mpe is None:
         lines.append(f"(no MPE2 reference run: {why})")
+    if batched:
+        from baselines.bench_vector import run_vector_bench
+
+        lines.append(run_vector_bench(seconds))
     return "\n".join(lines)

@@ -115,11 +115,14 @@ def bench() -> None:
 @bench.command("env")
 @click.option("--seconds", default=3.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
               help="Timing budget per environment.")
-def bench_env(seconds: float) -> None:
-    """Steps/s of parallel_env (paper-2, paper-5) against MPE2 simple_spread (N=6) in the same run."""
+@click.option("--batched/--no-batched", default=True, show_default=True,
+              help="Also the vector_env rows (paper-5 x 1024 against a parallel_env loop, cost as B and M grow).")
+def bench_env(seconds: float, batched: bool) -> None:
+    """Steps/s of parallel_env (paper-2, paper-5) against MPE2 simple_spread (N=6), and of vector_env against a
+    parallel_env loop, in the same run."""
     from baselines.bench_env import run_env_bench
 
-    click.echo(run_env_bench(seconds))
+    click.echo(run_env_bench(seconds, batched=batched))
 
 
 @bench.command("nmpc")

@@ -100,6 +100,14 @@ def _pd_action(obs: np.ndarray, is_leader: bool, off: np.ndarray, gains: np.ndar
         out[i] = min(max(action[i], -1.0), 1.0)
 
 
+@numba.njit(cache=True)
+def _pd_action_rows(obs: np.ndarray, is_leader: bool, off: np.ndarray, gains: np.ndarray, phys: np.ndarray,
+                    out: np.ndarray) -> None:
+    """``_pd_action`` for each row of ``obs`` (n, D) into ``out`` (n, 4): one agent of each of n formations."""
+    for i in range(obs.shape[0]):
+        _pd_action(obs[i], is_leader, off, gains, phys, out[i])
+
+
 _LEADER_FIELDS = ("v", "q", "omega", "v_hat_L", "v_hat_preview")
 _FOLLOWER_FIELDS = ("v", "q", "omega", "w_v_L", "visible_L", "d_FL", "beta_FL", "chi_hat_FL")
 
@@ -140,6 +148,17 @@ class PDPolicy:
         _pd_action(obs, self.role == "leader", self._offsets, self._gains, self._phys, action)
         self.last_stats = {"solve_time": time.perf_counter() - start}
         return action
+
+    def batch(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (n, 4) for the observations (n, D) of this agent in n formations (one compiled call; the same
+        action per row as ``__call__``)."""
+        obs = np.ascontiguousarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != self._size:
+            raise ValueError(f"PDPolicy({self.role}).batch: observations must have shape (n, {self._size}), "
+                             f"got {obs.shape}")
+        actions = np.empty((obs.shape[0], 4), dtype=np.float32)
+        _pd_action_rows(obs, self.role == "leader", self._offsets, self._gains, self._phys, actions)
+        return actions
 
 
 def make_pd_policies(env, gains: PDGains | None = None) -> dict[str, PDPolicy]:

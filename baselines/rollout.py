@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from formation_env.dynamics import rotation_matrix
+from formation_env.termination import termination_name
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -133,7 +134,7 @@ def run_episode(
         rec["ct"].append(times)
         rec["act"].append([actions[a] for a in agents])
         record(obs, infos)
-        reason = infos[agents[0]]["termination_reason"]
+        reason = termination_name(infos[agents[0]]["termination_reason"])
         if progress is not None:
             progress(1)
     positions = np.array(rec["pos"])

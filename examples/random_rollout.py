@@ -18,7 +18,8 @@ for _ in range(steps):
     for agent, reward in rewards.items():
         total[agent] += reward
     if not env.agents:  # the team ends together
-        print("episode ended:", infos["leader"]["termination_reason"] or "time limit")
+        code = infos["leader"]["termination_reason"]  # an int; TERMINATION_REASONS names it
+        print("episode ended:", formation_env.TERMINATION_REASONS[code] or "time limit")
         observations, infos = env.reset()
         episodes += 1
 env.close()

@@ -6,6 +6,8 @@
 
 ``parallel_env`` returns the native ``ParallelEnv``; ``env`` its AEC view (PettingZoo's ``parallel_to_aec``);
 ``raw_env`` is the unwrapped ``ParallelEnv`` class. ``hover_states`` builds ``reset(options={"initial_states": ...})``.
+``vector_env`` holds many formations in one batched world (arrays in and out, ``formation_env.vector``), and
+``follower_vector_env`` is its followers as a ``gymnasium.vector.VectorEnv``.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from formation_env.aec import to_aec
 from formation_env.config import EnvConfig
 from formation_env.dynamics import QuadrotorParams
 from formation_env.env import PRIVILEGED_INFOS, FormationParallelEnv
+from formation_env.formations import grid_offsets, grid_scenario, ring_offsets, ring_scenario
 from formation_env.initial_states import hover_states
 from formation_env.rewards import CostWeights
 from formation_env.scenarios import (
@@ -28,6 +31,8 @@ from formation_env.scenarios import (
     make_scenario,
     scenario_names,
 )
+from formation_env.termination import TERMINATION_REASONS, termination_name
+from formation_env.vector import FollowerVectorEnv, FormationVectorEnv
 
 __version__ = "0.1.0"
 
@@ -47,8 +52,24 @@ def env(scenario: str | Scenario = "paper-2", max_cycles: int | None = None,
     return to_aec(parallel_env(scenario, max_cycles=max_cycles, render_mode=render_mode, **options))
 
 
+def vector_env(scenario: str | Scenario = "paper-2", num_envs: int = 1, max_cycles: int | None = None,
+               seed: int | None = None, parallel: bool = True, **options: Any) -> FormationVectorEnv:
+    """``num_envs`` formations in one batched world (see ``FormationVectorEnv``): formation e flies like
+    ``parallel_env(scenario, ...)`` after ``reset(seed=seed + e)``; finished formations reset automatically."""
+    return FormationVectorEnv(scenario, num_envs, max_cycles=max_cycles, seed=seed, parallel=parallel, **options)
+
+
+def follower_vector_env(scenario: str | Scenario = "paper-2", num_envs: int = 1, leader: Any = "hover",
+                        max_cycles: int | None = None, seed: int | None = None, **options: Any) -> FollowerVectorEnv:
+    """The followers of ``vector_env(...)`` as a ``gymnasium.vector.VectorEnv`` of ``num_envs * M`` slots, with a
+    fixed batched leader policy (``"hover"`` or ``obs (E, n_L) -> actions (E, 4)``)."""
+    return vector_env(scenario, num_envs, max_cycles=max_cycles, seed=seed, **options).follower_view(leader)
+
+
 __all__ = [
     "PRIVILEGED_INFOS", "ConstantVelocity", "CostWeights", "DisplacedStart", "EnvConfig", "FormationParallelEnv",
     "QuadrotorParams", "Scenario", "SinusoidalVelocity", "action_to_input", "custom_scenario", "env", "hover_states",
-    "input_to_action", "make_scenario", "parallel_env", "raw_env", "scenario_names",
+    "input_to_action", "make_scenario", "parallel_env", "raw_env", "scenario_names", "TERMINATION_REASONS",
+    "termination_name", "FollowerVectorEnv", "FormationVectorEnv", "follower_vector_env", "vector_env",
+    "grid_offsets", "grid_scenario", "ring_offsets", "ring_scenario",
 ]

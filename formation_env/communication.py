@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from formation_env.dynamics import STATE_DIM
@@ -69,19 +70,40 @@ class BroadcastChannel:
 
     def transmit(self, message: np.ndarray, rng: np.random.Generator) -> None:
         """Broadcast ``message`` at the current step and deliver what arrives now to each follower."""
-        delay = self.config.delay_steps
-        if delay == 0:
-            arriving = message
+        got = draw_deliveries(self.config.loss_probability, self.n_followers, rng)
+        head = np.array([self._head])
+        transmit_row(message, self._history, head, self.received, self.age, got, self.config.delay_steps)
+        self._head = int(head[0])
+
+
+_ALL_DELIVERED = np.ones(0, dtype=np.bool_)
+
+
+def draw_deliveries(loss_probability: float, n_followers: int, rng: np.random.Generator) -> np.ndarray:
+    """Per follower, whether it receives the message arriving now (``rng.random(M) >= p``); an empty array when
+    ``p = 0`` (every message delivered, no random draw)."""
+    if loss_probability <= 0.0:
+        return _ALL_DELIVERED
+    return rng.random(n_followers) >= loss_probability
+
+
+@numba.njit(cache=True)
+def transmit_row(message, history, head, received, age, got, delay):  # pragma: no cover - compiled
+    """One formation's channel step (module docstring, eq. 8): push ``message`` into the delay line ``history``
+    (d + 1, 16) at ``head[0]``, deliver the message broadcast d steps ago to the followers with ``got`` True (all of
+    them when ``got`` is empty) at age d; a follower that misses it keeps its message, one step older."""
+    if delay == 0:
+        arriving = message
+    else:
+        h = (head[0] + 1) % (delay + 1)
+        head[0] = h
+        for j in range(message.shape[0]):
+            history[h, j] = message[j]
+        arriving = history[(h + 1) % (delay + 1)]  # broadcast `delay` steps ago
+    for i in range(received.shape[0]):
+        if got.shape[0] == 0 or got[i]:
+            for j in range(arriving.shape[0]):
+                received[i, j] = arriving[j]
+            age[i] = delay
         else:
-            self._head = (self._head + 1) % (delay + 1)
-            self._history[self._head] = message
-            arriving = self._history[(self._head + 1) % (delay + 1)]  # broadcast `delay` steps ago
-        p = self.config.loss_probability
-        if p <= 0.0:
-            self.received[:] = arriving
-            self.age[:] = delay
-            return
-        got = rng.random(self.n_followers) >= p
-        self.received[got] = arriving
-        self.age[got] = delay
-        self.age[~got] += 1.0
+            age[i] += 1.0

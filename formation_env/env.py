@@ -27,7 +27,9 @@ out-of-bounds state costs every agent ``CostWeights.crash_penalty`` (1000) inste
 ## Episode end
 Terminated (all agents) when a quad tilts past ``scenario.max_tilt_deg``, two quads come closer than
 ``scenario.collision_distance``, the state is not finite or leaves ``termination.STATE_BOUNDS``, or (option) a
-follower is disconnected; truncated at ``max_cycles`` steps. ``info["termination_reason"]`` says which.
+follower is disconnected; truncated at ``max_cycles`` steps. ``info["termination_reason"]`` says which, as an int
+code (0 = not terminated; ``formation_env.TERMINATION_REASONS[code]`` is its name), so that every info value is a
+number.
 
 ## Infos
 ``formation_error`` is ||e_{F_i L}|| of eq. 9b, in the follower's *body* frame (the leader's: the followers' RMS):
@@ -45,25 +47,22 @@ fields of ``EnvConfig`` (unknown names are rejected). ``reset(seed=..., options=
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from formation_env import actions as act
-from formation_env import dynamics, sensing
-from formation_env.communication import BroadcastChannel, broadcast_message
+from formation_env import dynamics
 from formation_env.config import EnvConfig
-from formation_env.observations import ObservationBuilder, ObservationLayout
-from formation_env.rewards import input_scale, slot_errors, stage_costs
-from formation_env.scenarios import ReferenceTable, Scenario, make_scenario
-from formation_env.termination import DISCONNECTED, STATE_BOUNDS, UNDEFINED_COST, termination_reason
+from formation_env.observations import ObservationLayout
+from formation_env.scenarios import Scenario, make_scenario
+from formation_env.termination import STATE_BOUNDS, TERMINATION_CODES
 from formation_env.validation import check_int
+from formation_env.world import FormationWorld
 
 LEADER = "leader"
 RESET_OPTIONS = ("initial_states",)
@@ -97,40 +96,23 @@ class FormationParallelEnv(ParallelEnv):
         self.n_followers = sc.n_followers
         self.possible_agents = [LEADER] + [f"follower_{i}" for i in range(1, self.n_followers + 1)]
         self.agents: list[str] = []
-        self._params = sc.all_params()
-        self._packed_params = dynamics.pack_params(self._params)
-        self._limits = act.pack_limits(self._params)
-        self._u_hover = np.array([[p.hover_thrust, 0.0, 0.0, 0.0] for p in self._params])
-        self._u_scale = np.stack([input_scale(p) for p in self._params])
-        self._v_max = np.array([p.v_max for p in self._params])
-        self._weights = self.config.cost_weights.packed()
-        self._chi_hat_FL = sc.chi_hat_FL_array
-        self._cos_max_tilt = float(np.cos(np.deg2rad(sc.max_tilt_deg)))
-        self._obs = ObservationBuilder(self.n_followers, sc.horizon, self.config.include_position, sc.chi_hat_FL_array,
-                                       self.config.broadcast_position)
-        self._crash_penalty = self.config.cost_weights.crash_penalty
-        self._noise = self.config.sensing_noise
-        self._channel = BroadcastChannel(self.n_followers, self.config.comm)
-        self._v_hat = ReferenceTable(sc, self.max_cycles + sc.horizon + 1)  # chunked: no 10^7-row table up front
+        self._world = FormationWorld(sc, 1, self.config, self.max_cycles)  # the whole simulation, B = 1
+        self._params = self._world.params
+        self._obs = self._world.builder
         self._action_spaces = {a: spaces.Box(-1.0, 1.0, (act.ACTION_DIM,), np.float32) for a in self.possible_agents}
         leader_space, follower_space = self._obs.leader.space(), self._obs.follower.space()
         self._observation_spaces = {a: follower_space for a in self.possible_agents[1:]}
         self._observation_spaces[LEADER] = leader_space
         n_state = (self.n_followers + 1) * dynamics.STATE_DIM + 4
         self.state_space = spaces.Box(-np.inf, np.inf, (n_state,), np.float32)
-        self._rng: np.random.Generator | None = None
-        self._states = np.zeros((self.n_followers + 1, dynamics.STATE_DIM))
-        self._k = 0
         self._has_reset = False
         self._renderer = None
 
     # ------------------------------------------------------------------ spaces and helpers
 
-    @functools.cache  # noqa: B019 - PettingZoo convention; spaces never change
     def observation_space(self, agent: str) -> spaces.Box:
         return self._observation_spaces[self._check_agent(agent)]
 
-    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Box:
         return self._action_spaces[self._check_agent(agent)]
 
@@ -159,6 +141,22 @@ class FormationParallelEnv(ParallelEnv):
         """Simulated time since reset [s]."""
         return self._k * self.scenario.delta
 
+    @property
+    def _rng(self) -> np.random.Generator | None:
+        return self._world.rngs[0]
+
+    @property
+    def _states(self) -> np.ndarray:
+        return self._world.states[0]
+
+    @property
+    def _k(self) -> int:
+        return int(self._world.k[0])
+
+    @_k.setter
+    def _k(self, k: int) -> None:  # tests jump ahead without flying
+        self._world.k[0] = k
+
     def _check_agent(self, agent: str) -> str:
         if agent not in self._action_spaces:
             raise ValueError(f"unknown agent {agent!r}; agents: {self.possible_agents}")
@@ -178,18 +176,15 @@ class FormationParallelEnv(ParallelEnv):
         given = options.get("initial_states")
         states = self._validated_initial_states(given) if given is not None else None
         if seed is not None or self._rng is None:
-            self._rng, _ = seeding.np_random(seed)
+            self._world.seed(0, seed)
         if states is None:
             states = self.scenario.sample_initial_states(self._rng)
-        self._states = states
-        self._k = 0
+        self._world.reset_formations([0], states[None])
         self._has_reset = True
-        self._channel.reset(broadcast_message(states[0], self._v_hat.at(0)))
         self.agents = self.possible_agents[:]
         if self._renderer is not None:
             self._renderer.reset()
-        zero_u = self._u_hover
-        observations, _, infos, _ = self._observe(zero_u, np.zeros(len(self.possible_agents), dtype=bool))
+        observations, _, infos, _ = self._outputs(np.zeros(len(self.possible_agents), dtype=bool))
         if self.render_mode == "human":
             self._render_human()
         return observations, infos
@@ -200,15 +195,8 @@ class FormationParallelEnv(ParallelEnv):
                 raise RuntimeError("step() called before reset(); call env.reset() first")
             raise RuntimeError("step() called after the episode ended (agents is empty); call env.reset()")
         action_rows, clipped = self._validated_actions(actions)
-        u = np.empty_like(action_rows)
-        act._action_to_input_rows(action_rows, self._limits, u)
-        new_states = np.empty_like(self._states)
-        dynamics._step_batch(self._states, u, self._packed_params, self.scenario.delta, dynamics.RK4_SUBSTEPS,
-                             new_states)
-        self._states = new_states
-        self._k += 1
-        self._channel.transmit(broadcast_message(new_states[0], self._v_hat.at(self._k)), self._rng)  # eq. 8
-        observations, rewards, infos, reason = self._observe(u, clipped)
+        self._world.step(action_rows[None])  # eqs. 4, 2, 8, 5-6, 12/17, in the world's compiled step
+        observations, rewards, infos, reason = self._outputs(clipped)
         terminated = bool(reason)
         truncated = (not terminated) and self._k >= self.max_cycles
         terminations = dict.fromkeys(self.agents, terminated)
@@ -219,37 +207,16 @@ class FormationParallelEnv(ParallelEnv):
             self._render_human()
         return observations, rewards, terminations, truncations, infos
 
-    def _observe(self, u: np.ndarray, clipped: np.ndarray):
-        """Sense, build observations, rewards and infos at the current state."""
-        m = self.n_followers
-        states = self._states
-        reason = termination_reason(states, self._cos_max_tilt, self.scenario.collision_distance)
-        undefined = reason in UNDEFINED_COST
-        if undefined:  # observe a finite stand-in (the episode ends here; the reward is the crash penalty)
-            states = np.clip(np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0), -STATE_BOUNDS, STATE_BOUNDS)
-        chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
-        sensing.relative_geometry(states, chi_LF, chi_FL, dist)
-        visible = dist <= self.scenario.sensing_radius
-        d_L, beta_L = sensing.measure(chi_LF, dist, visible, self._noise, self._rng)
-        d_F, beta_F = sensing.measure(chi_FL, dist, visible, self._noise, self._rng)
-        window = self._v_hat.window(self._k, self.scenario.horizon + 1)
-        ch = self._channel
-        leader_obs, follower_obs = self._obs.build(states, window, d_F, beta_F, d_L, beta_L, visible, ch.received,
-                                                   ch.age)
-        per_agent = np.empty((8, m + 1))  # cost, formation, velocity, attitude error, speed, violation, age, slot
-        cost, form, vel, att, speed, violation, ages, slot = per_agent
-        stage_costs(states, u, self._u_hover, self._u_scale, self._v_max, window[0], self._chi_hat_FL,
-                    chi_LF, chi_FL, visible, self._weights, cost, form, vel, att, speed)
-        if undefined:
-            cost[:] = self._crash_penalty
-        np.maximum(speed - self._v_max, 0.0, out=violation)
-        ages[0], ages[1:] = 0.0, ch.age
-        slot_errors(states, self._chi_hat_FL, slot)
-        if not reason and self.config.terminate_on_disconnect and not visible.all():
-            reason = DISCONNECTED
+    def _outputs(self, clipped: np.ndarray):
+        """Observations, rewards and infos of the world's last step or reset, as PettingZoo dicts."""
+        w = self._world
+        leader_obs, follower_obs = w.leader_obs[0].copy(), w.follower_obs[0].copy()
+        per_agent = w.metrics[0]  # cost, formation, velocity, attitude error, speed, violation, age, slot
+        reason = TERMINATION_CODES[w.reason[0]]  # an int that prints as its name
         agents = self.possible_agents
         observations = {LEADER: leader_obs, **dict(zip(agents[1:], follower_obs))}
-        rewards = dict(zip(agents, (-cost).tolist()))
+        rewards = dict(zip(agents, (-per_agent[0]).tolist()))
+        visible = w.visible[0]
         connected = [bool(visible.all()), *visible.tolist()]
         infos = {
             a: {
@@ -341,7 +308,7 @@ class FormationParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """Global state for centralised critics: all states (M+1)x13, v_hat_L now (3), time [s] (1); float32."""
         self._require_reset("state()")
-        return np.concatenate([self._states.ravel(), self._v_hat.at(self._k), [self.time]]).astype(np.float32)
+        return np.concatenate([self._states.ravel(), self._world.v_hat_at(0), [self.time]]).astype(np.float32)
 
     def positions(self) -> np.ndarray:
         """True positions (M + 1, 3) [m] (privileged: for plotting and evaluation; not part of any observation)."""
@@ -361,7 +328,9 @@ class FormationParallelEnv(ParallelEnv):
         except Exception as exc:  # noqa: BLE001 - the step's results matter more than a frame
             gymnasium.logger.warn(f"render failed ({type(exc).__name__}: {exc}); the step's results are kept")
 
-    def render(self) -> np.ndarray | None:
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """Draw the formation in the ``render_mode`` given at construction. ``mode`` is accepted and ignored (old
+        Gym / RLlib wrappers pass one)."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None

@@ -41,7 +41,7 @@ Leader::
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -63,6 +63,8 @@ class ObservationLayout:
     """
 
     fields: tuple[tuple[str, int], ...]
+    bounds: tuple[tuple[str, float, float], ...] = ()
+    """Known (name prefix, low, high) ranges, checked before the generic rules of ``space``."""
 
     @functools.cached_property
     def slices(self) -> dict[str, slice]:
@@ -89,11 +91,15 @@ class ObservationLayout:
         return np.asarray(obs)[..., slices[name]]
 
     def space(self) -> spaces.Box:
-        """The float32 Box with the bounds of each field (unit vectors in [-1, 1], flags in [0, 1], ranges >= 0)."""
+        """The float32 Box with the bounds of each field: the known ``bounds`` (ranges in [0, r], the message age,
+        the offsets and the reference velocity), unit vectors in [-1, 1], flags in [0, 1], else unbounded."""
         low = np.full(self.size, -np.inf, dtype=np.float32)
         high = np.full(self.size, np.inf, dtype=np.float32)
         for name, sl in self.slices.items():
-            if name.startswith(_UNIT):
+            known = [(lo, hi) for prefix, lo, hi in self.bounds if name.startswith(prefix)]
+            if known:
+                low[sl], high[sl] = known[0]
+            elif name.startswith(_UNIT):
                 low[sl], high[sl] = -1.0, 1.0
             elif name.startswith(_FLAG):
                 low[sl], high[sl] = 0.0, 1.0
@@ -136,13 +142,13 @@ class ObservationBuilder:
     """Writes the local observations of all agents from the env's arrays (one call per step)."""
 
     def __init__(self, n_followers: int, horizon: int, include_position: bool, chi_hat_FL: np.ndarray,
-                 broadcast_position: bool = True) -> None:
+                 broadcast_position: bool = True, bounds: tuple[tuple[str, float, float], ...] = ()) -> None:
         self.n_followers = n_followers
         self.horizon = horizon
         self.include_position = include_position
         self.message_start = 0 if broadcast_position else 3  # first entry of w_L (eq. 8) the follower sees
-        self.leader = leader_layout(n_followers, horizon)
-        self.follower = follower_layout(include_position, broadcast_position)
+        self.leader = replace(leader_layout(n_followers, horizon), bounds=bounds)
+        self.follower = replace(follower_layout(include_position, broadcast_position), bounds=bounds)
         self._chi_hat_FL = np.ascontiguousarray(chi_hat_FL, dtype=np.float64)
         assert MESSAGE_DIM == 16
 

@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from formation_env.dynamics import STATE_DIM, QuadrotorParams
@@ -102,27 +103,55 @@ class DisplacedStart:
     max_tries: int = 1000
 
     def __call__(self, scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+        return self.sample_many(scenario, [rng])[0]
+
+    def sample_many(self, scenario: Scenario, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """One start per generator, (len(rngs), M + 1, 13): exactly what ``__call__`` draws from each, with the
+        acceptance test compiled and batched over the formations (the batched world's resets)."""
         leader = np.asarray(self.leader_position, dtype=np.float64)
         slots = leader - scenario.chi_hat_FL_array
-        n = scenario.n_followers
-        positions = np.empty((n + 1, 3))
-        positions[0] = leader
+        n, count = scenario.n_followers, len(rngs)
+        positions = np.empty((count, n + 1, 3))
+        positions[:, 0] = leader
+        pending = list(range(count))
         for _ in range(self.max_tries):
-            radius = self.max_displacement * np.sqrt(rng.random(n))
-            angle = rng.uniform(0.0, 2.0 * np.pi, n)
-            positions[1:] = slots
-            positions[1:, 0] += radius * np.cos(angle)
-            positions[1:, 1] += radius * np.sin(angle)
-            reach = np.sqrt(((positions[1:] - leader) ** 2).sum(axis=1))
-            if min_pair_distance(positions) >= self.min_pair_distance and reach.max() <= scenario.sensing_radius:
-                states = np.zeros((n + 1, STATE_DIM))
-                states[:, 0:3] = positions
-                states[:, 9] = 1.0  # level, at rest: q = identity (scalar last)
+            radius = np.empty((len(pending), n))
+            angle = np.empty((len(pending), n))
+            for row, p in enumerate(pending):
+                radius[row] = self.max_displacement * np.sqrt(rngs[p].random(n))
+                angle[row] = rngs[p].uniform(0.0, 2.0 * np.pi, n)
+            index = np.asarray(pending, dtype=np.int64)
+            accepted = np.empty(len(pending), dtype=np.bool_)
+            _place_followers(slots, radius * np.cos(angle), radius * np.sin(angle), self.min_pair_distance,
+                             scenario.sensing_radius, index, positions, accepted)
+            pending = [p for p, ok in zip(pending, accepted.tolist()) if not ok]
+            if not pending:
+                states = np.zeros((count, n + 1, STATE_DIM))
+                states[:, :, 0:3] = positions
+                states[:, :, 9] = 1.0  # level, at rest: q = identity (scalar last)
                 return states
         raise ValueError(
             f"DisplacedStart: no start with pair distance >= {self.min_pair_distance} m within "
             f"{self.max_tries} draws for scenario {scenario.name!r}; lower min_pair_distance or max_displacement"
         )
+
+
+@numba.njit(cache=True)
+def _place_followers(slots, dx, dy, min_pair, sensing_radius, index, positions, accepted):  # pragma: no cover
+    """Row r: followers of formation ``index[r]`` at their slots displaced by (dx[r], dy[r]) into
+    ``positions[index[r], 1:]``; ``accepted[r]`` when every pair is at least ``min_pair`` apart and every follower
+    within ``sensing_radius`` of the leader (row 0)."""
+    for r in range(index.shape[0]):
+        pos = positions[index[r]]
+        ok = True
+        for i in range(slots.shape[0]):
+            pos[i + 1, 0] = slots[i, 0] + dx[r, i]
+            pos[i + 1, 1] = slots[i, 1] + dy[r, i]
+            pos[i + 1, 2] = slots[i, 2]
+            ex, ey, ez = pos[i + 1, 0] - pos[0, 0], pos[i + 1, 1] - pos[0, 1], pos[i + 1, 2] - pos[0, 2]
+            if np.sqrt(ex * ex + ey * ey + ez * ez) > sensing_radius:
+                ok = False
+        accepted[r] = ok and min_pair_distance(pos) >= min_pair
 
 
 @dataclass(frozen=True)
@@ -288,11 +317,18 @@ class ReferenceTable:
             i = 0
         return self._rows[i]
 
+    def cover(self, lo: int, hi: int) -> tuple[np.ndarray, int]:
+        """Rows holding the steps lo .. hi (loaded if needed) and the step of their first row: the batched world's
+        formations read their windows from one array."""
+        if lo < self._start or hi >= self._start + len(self._rows):
+            self._load(lo, hi - lo + 1)
+        return self._rows, self._start
+
     def _load(self, k: int, n: int) -> None:
         if k < 0 or k + n > self.n_steps:
             raise IndexError(f"reference rows {k}..{k + n - 1} outside 0..{self.n_steps - 1}")
         self._start = k
-        self._rows = self.scenario.reference_table(min(self.n_steps - k, self.chunk), start=k)
+        self._rows = self.scenario.reference_table(min(self.n_steps - k, max(self.chunk, n)), start=k)
 
 
 PAPER_2_OFFSETS = ((0.0, -1.0, 0.0), (0.0, 1.0, 0.0))

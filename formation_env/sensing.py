@@ -110,15 +110,21 @@ def measure(
     (M, 3), zero where ``visible`` is False.
     """
     m = chi.shape[0]
-    if noise.enabled:
-        range_noise = rng.normal(0.0, noise.range_std, m) if noise.range_std > 0 else np.zeros(m)
-        bearing_noise = rng.normal(0.0, noise.bearing_std, (m, 3)) if noise.bearing_std > 0 else np.zeros((m, 3))
-    else:
-        range_noise, bearing_noise = _zeros(m)
+    range_noise, bearing_noise = draw_noise(noise, m, rng)
     d_out = np.empty(m)
     beta_out = np.empty((m, 3))
     _measure_rows(chi, dist, visible, range_noise, bearing_noise, d_out, beta_out)
     return d_out, beta_out
+
+
+def draw_noise(noise: SensingNoise, m: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The noise of one measurement of M neighbours: range (M,) then bearing (M, 3), drawn from ``rng`` in that
+    order, each only when its standard deviation is > 0 (read-only zeros otherwise)."""
+    if not noise.enabled:
+        return _zeros(m)
+    range_noise = rng.normal(0.0, noise.range_std, m) if noise.range_std > 0 else np.zeros(m)
+    bearing_noise = rng.normal(0.0, noise.bearing_std, (m, 3)) if noise.bearing_std > 0 else np.zeros((m, 3))
+    return range_noise, bearing_noise
 
 
 @functools.lru_cache(maxsize=32)

@@ -4,6 +4,10 @@ follower).
 A state is out of bounds when a position, velocity or body-rate component exceeds ``STATE_BOUNDS`` (10^6 m,
 10^4 m/s, 10^4 rad/s): no quad of this task gets near them, and inside them every observation, reward and info is
 finite (float32). Initial states outside them are rejected by ``reset``.
+
+``info["termination_reason"]`` is a numeric code (so that every info value is a number, as TorchRL and RLlib need);
+``TERMINATION_REASONS[code]`` is its name: 0 "" (not terminated), 1 "flipped", 2 "collision", 3 "non_finite_state",
+4 "state_out_of_bounds", 5 "disconnected".
 """
 
 from __future__ import annotations
@@ -15,6 +19,9 @@ FLIPPED, COLLISION, NONFINITE, DISCONNECTED = "flipped", "collision", "non_finit
 OUT_OF_BOUNDS = "state_out_of_bounds"
 UNDEFINED_COST = (NONFINITE, OUT_OF_BOUNDS)
 """Reasons whose final state has no meaningful stage cost: the step's reward is ``-CostWeights.crash_penalty``."""
+NOT_TERMINATED_CODE, FLIPPED_CODE, COLLISION_CODE, NONFINITE_CODE, OUT_OF_BOUNDS_CODE, DISCONNECTED_CODE = range(6)
+TERMINATION_REASONS = ("", FLIPPED, COLLISION, NONFINITE, OUT_OF_BOUNDS, DISCONNECTED)
+"""Name of each termination code (index = code)."""
 
 POSITION_BOUND, VELOCITY_BOUND, RATE_BOUND = 1e6, 1e4, 1e4
 STATE_BOUNDS = np.array([POSITION_BOUND] * 3 + [VELOCITY_BOUND] * 3 + [1.0] * 4 + [RATE_BOUND] * 3)
@@ -62,11 +69,47 @@ def min_pair_distance(positions: np.ndarray) -> float:
     return np.sqrt(best)
 
 
-_REASONS = ("", FLIPPED, COLLISION, NONFINITE, OUT_OF_BOUNDS)
+class TerminationCode(int):
+    """``info["termination_reason"]``: an int (numeric for TorchRL / RLlib / numpy) that prints as its name.
+
+    ``format(code)`` / ``str(code)`` give the name (``f"{code:9s}"`` pads it, ``f"{code:d}"`` gives the number), and
+    it compares equal to its name as well as to its number, so code written against the former string reasons keeps
+    working. ``bool(code)`` is False only for 0 (not terminated).
+    """
+
+    __slots__ = ()
+
+    def __str__(self) -> str:
+        return TERMINATION_REASONS[int(self)]
+
+    def __repr__(self) -> str:
+        return f"TerminationCode({int(self)}, {str(self)!r})"
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self), spec) if spec == "" or spec.endswith("s") else int.__format__(self, spec)
+
+    def __eq__(self, other: object) -> bool:
+        return str(self) == other if isinstance(other, str) else int.__eq__(self, other)
+
+    def __ne__(self, other: object) -> bool:
+        return not self.__eq__(other)
+
+    __hash__ = int.__hash__
+
+
+TERMINATION_CODES = tuple(TerminationCode(c) for c in range(len(TERMINATION_REASONS)))
+"""The ``TerminationCode`` of each code, reused by the envs (no allocation per step)."""
+
+
+def termination_name(code: int) -> str:
+    """The name of a termination code ("" for 0, not terminated); unknown codes raise ``ValueError``."""
+    if int(code) != code or not 0 <= code < len(TERMINATION_REASONS):
+        raise ValueError(f"unknown termination code {code!r}; codes: {dict(enumerate(TERMINATION_REASONS))}")
+    return TERMINATION_REASONS[int(code)]
 
 
 def termination_reason(states: np.ndarray, cos_max_tilt: float, collision_distance: float) -> str:
     """Why the team's episode must end now ("" if it need not): a tilt whose cosine is below ``cos_max_tilt``
     (``cos(radians(scenario.max_tilt_deg))``), two quads closer than ``collision_distance`` [m], a non-finite
     state, or a state beyond ``STATE_BOUNDS``."""
-    return _REASONS[_check(states, cos_max_tilt, collision_distance, STATE_BOUNDS)]
+    return TERMINATION_REASONS[_check(states, cos_max_tilt, collision_distance, STATE_BOUNDS)]

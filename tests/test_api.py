@@ -11,6 +11,7 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render
 import formation_env
 from baselines.pd import make_pd_policies
 from formation_env import dynamics as dyn
+from formation_env.termination import COLLISION_CODE, DISCONNECTED_CODE, FLIPPED_CODE
 
 
 @pytest.mark.parametrize("scenario", ["paper-2", "paper-5"])
@@ -140,12 +141,12 @@ def test_collision_and_flip_terminate_the_team():
     states[2, dyn.POS] = [0, -1, 0]
     env.reset(seed=0, options={"initial_states": states})
     _, _, terms, truncs, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
-    assert all(terms.values()) and not any(truncs.values()) and infos["leader"]["termination_reason"] == "collision"
+    assert all(terms.values()) and not any(truncs.values()) and infos["leader"]["termination_reason"] == COLLISION_CODE
     states[1, dyn.POS] = [0, 1, 0]
     states[0, dyn.QUAT] = [np.sin(0.6), 0, 0, np.cos(0.6)]  # 68.8 deg roll > 60 deg
     env.reset(seed=0, options={"initial_states": states})
     _, _, terms, _, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
-    assert all(terms.values()) and infos["follower_1"]["termination_reason"] == "flipped"
+    assert all(terms.values()) and infos["follower_1"]["termination_reason"] == FLIPPED_CODE
 
 
 def test_terminate_on_disconnect_option():
@@ -155,7 +156,7 @@ def test_terminate_on_disconnect_option():
     states[2, dyn.POS] = [0, -1.6, 0]
     env.reset(seed=0, options={"initial_states": states})
     _, rewards, terms, _, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
-    assert all(terms.values()) and infos["leader"]["termination_reason"] == "disconnected"
+    assert all(terms.values()) and infos["leader"]["termination_reason"] == DISCONNECTED_CODE
     assert rewards["follower_2"] < -10 + 1e-9  # the disconnect penalty
 
 

@@ -11,7 +11,8 @@ from formation_env.scenarios import Scenario, custom_scenario
 
 
 def snapshot(env):
-    return pickle.dumps((env._states, env._k, env._channel.__dict__, env._rng.bit_generator.state, env.agents))
+    w = env._world
+    return pickle.dumps((w.states, w.k, w.history, w.head, w.received, w.age, env._rng.bit_generator.state, env.agents))
 
 
 @pytest.fixture

@@ -7,33 +7,31 @@ import pytest
 import formation_env
 from formation_env import dynamics as dyn
 from formation_env.rewards import CostWeights
+from formation_env.termination import termination_name
 
 
 def _hover(positions):
     return np.array([dyn.hover_state(p) for p in positions])
 
 
-def _nan_dynamics(monkeypatch):
-    real = dyn._step_batch
-
-    def step_to_nan(states, u, params, dt, substeps, out):
-        real(states, u, params, dt, substeps, out)
-        out[1, 10] = np.nan  # follower_1's body rate blows up
-
-    monkeypatch.setattr(dyn, "_step_batch", step_to_nan)
+def _nan_dynamics(env):
+    """follower_1's body rate blows up: the next step integrates it into a non-finite state (the step is compiled in
+    the world, so the state is poked rather than the dynamics patched)."""
+    env._world.states[0, 1, 10] = np.nan
 
 
 def test_non_finite_state_ends_with_the_crash_penalty(monkeypatch):
     env = formation_env.parallel_env("paper-2")
     env.reset(seed=0)
-    _nan_dynamics(monkeypatch)
+    _nan_dynamics(env)
     obs, rewards, terms, _, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
-    assert all(terms.values()) and infos["leader"]["termination_reason"] == "non_finite_state"
+    assert all(terms.values()) and termination_name(infos["leader"]["termination_reason"]) == "non_finite_state"
     assert rewards == dict.fromkeys(env.possible_agents, -CostWeights().crash_penalty)
     assert all(np.isfinite(o).all() for o in obs.values())
     # the penalty is a weight like the others
     env = formation_env.parallel_env("paper-2", cost_weights=CostWeights(crash_penalty=7.0))
     env.reset(seed=0)
+    _nan_dynamics(env)
     _, rewards, *_ = env.step({a: np.zeros(4, np.float32) for a in env.agents})
     assert set(rewards.values()) == {-7.0}
 
@@ -46,7 +44,7 @@ def test_out_of_bounds_state_terminates_with_the_crash_penalty():
     actions = {a: np.zeros(4, np.float32) for a in env.agents}
     actions["follower_2"] = np.array([1.0, 0, 0, 0], np.float32)
     obs, rewards, terms, _, infos = env.step(actions)
-    assert infos["leader"]["termination_reason"] == "state_out_of_bounds" and all(terms.values())
+    assert termination_name(infos["leader"]["termination_reason"]) == "state_out_of_bounds" and all(terms.values())
     assert set(rewards.values()) == {-1000.0}
     assert all(np.isfinite(o).all() for o in obs.values())
 
@@ -57,9 +55,9 @@ def test_human_render_never_breaks_a_step(monkeypatch):
     plt.switch_backend("Agg")
     env = formation_env.parallel_env("paper-2", render_mode="human")
     env.reset(seed=0)
-    _nan_dynamics(monkeypatch)
+    _nan_dynamics(env)
     result = env.step({a: np.zeros(4, np.float32) for a in env.agents})  # used to raise inside render()
-    assert result[4]["leader"]["termination_reason"] == "non_finite_state" and all(result[2].values())
+    assert termination_name(result[4]["leader"]["termination_reason"]) == "non_finite_state" and all(result[2].values())
     env.close()
 
     from formation_env.rendering import FormationRenderer

@@ -76,8 +76,8 @@ def test_cli_help_and_demo(tmp_path):
 
 
 def test_cli_bench_env_prints_ratios_against_mpe2():
-    result = CliRunner().invoke(main, ["bench", "env", "--seconds", "0.2"])
-    assert result.exit_code == 0, result.output
+    result = CliRunner().invoke(main, ["bench", "env", "--seconds", "0.2", "--no-batched"])  # batched rows:
+    assert result.exit_code == 0, result.output  # tests/test_bench_vector.py
     for name in ("paper-2 (random)", "paper-2 (random-small)", "paper-5 (random)", "paper-5 (random-small)"):
         row = re.search(rf"formation {re.escape(name)}\s+(\d+)\s+([\d,]+)\s+([\d,]+)\s+(\d+)\s+(\S+)", result.output)
         assert row, (name, result.output)

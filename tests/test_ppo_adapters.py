@@ -94,7 +94,7 @@ def test_vecenv_crash_is_terminal_not_truncated():
             break
     assert dones.all(), "a quad driven by full roll torque should flip and end the team's episode"
     assert all(i["TimeLimit.truncated"] is False for i in infos)
-    assert all(i["termination_reason"] == "flipped" for i in infos)
+    assert all(i["termination_reason"] == formation_env.TERMINATION_REASONS.index("flipped") for i in infos)
     assert all(i["terminal_observation"].shape == (venv.features.size,) for i in infos)
 
 

@@ -82,6 +82,9 @@ class TrainReward:
     """Training reward of one follower: ``scale * (max(env_reward, -env_clip) + alive_bonus - formation_l1 * ||e||)``,
     and ``-crash_penalty`` more on a real termination (never on a time limit).
 
+    The defaults are the training recipe's (``TrainConfig`` reads them from here), so an adapter built directly
+    trains on the same reward as ``formation-env train``.
+
     Attributes:
         env_clip: the env's reward is clipped below at ``-env_clip`` (its speed penalty reaches tens per step
             while a quad falls, which swamps everything else early in training); ``inf`` = no clip.
@@ -94,8 +97,8 @@ class TrainReward:
 
     env_clip: float = 1.0
     alive_bonus: float = 1.0
-    formation_l1: float = 0.0
-    crash_penalty: float = 0.0
+    formation_l1: float = 1.0
+    crash_penalty: float = 50.0
     scale: float = 1.0
 
     def __call__(self, env_reward: float, formation_error: float, terminated: bool) -> float:
@@ -104,27 +107,72 @@ class TrainReward:
             r -= self.crash_penalty
         return float(self.scale * r)
 
+    def batch(self, env_reward: np.ndarray, formation_error: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+        """``__call__`` over arrays (n,), as float32 (n,) (the same values, rounded to float32)."""
+        r = np.maximum(env_reward, -self.env_clip) + self.alive_bonus - self.formation_l1 * formation_error
+        r = np.where(terminated, r - self.crash_penalty, r)
+        return (self.scale * r).astype(np.float32)
+
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
 
 
+def batched_leader(kind: str | PolicyFactory, scenario: Any, n_formations: int, max_cycles: int | None,
+                   env_options: dict | None, **kwargs: Any) -> BatchedLeader:
+    """The fixed leader of ``n_formations`` formations as one batched policy (see ``BatchedLeader``)."""
+    probe = formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {}))
+    if kind == "hover":
+        return BatchedLeader(_hover_rows, [])
+    if kind == "pd":
+        return BatchedLeader(make_fixed_policies("pd", probe, **kwargs)["leader"].batch, [])
+    return BatchedLeader(None, [make_fixed_policies(kind, probe, **kwargs)["leader"] for _ in range(n_formations)])
+
+
+def _hover_rows(obs: np.ndarray) -> np.ndarray:
+    return np.zeros((obs.shape[0], 4), dtype=np.float32)
+
+
+class BatchedLeader:
+    """Leader actions (E, 4) from leader observations (E, n_L): one compiled call (``batch``) when the policy has
+    no per-formation state (PD, hover), else one policy object per formation (NMPC warm starts)."""
+
+    def __init__(self, batch: Callable[[np.ndarray], np.ndarray] | None, policies: list[Any]) -> None:
+        self._batch, self.policies = batch, policies
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self._batch is not None:
+            return self._batch(obs)
+        return np.stack([policy(o) for policy, o in zip(self.policies, obs)])
+
+    def reset(self, formations: np.ndarray) -> None:
+        for k in formations.tolist():
+            if self.policies:
+                _reset_policy(self.policies[k])
+
+
 class SharedFollowerVecEnv(VecEnv):
-    """All followers of ``n_envs`` formations as the slots of one SB3 ``VecEnv`` (parameter sharing).
+    """All followers of ``n_envs`` formations as the slots of one SB3 ``VecEnv`` (parameter sharing), built on
+    ``formation_env.vector_env``: one batched world, arrays end to end, no per-agent dicts.
 
     Slot ``k * M + j`` is ``follower_{j+1}`` of formation ``k``. Formation ``k`` is reset with seed ``seed + k`` at
     the first ``reset()`` (or with the seeds of ``seed()``), and then continues its own generator, so a run is
-    reproducible from ``seed``.
+    reproducible from ``seed``. A finished formation is reset in the same step (``vector_env``'s SAME_STEP
+    autoreset); the info of each of its slots holds ``terminal_observation``, ``TimeLimit.truncated`` and the
+    ``termination_reason`` code; other slots get empty infos.
+
+    ``get_attr`` / ``set_attr`` / ``env_method`` act once on the one ``vector_env`` behind every slot and return
+    its value for each requested slot (a method is never called once per slot).
 
     Args:
         scenario: scenario name or ``Scenario``.
         n_envs: number of formations stepped in this process.
         leader: fixed leader policy (``"pd"``, ``"nmpc"``, ``"hover"`` or a factory ``env -> policies``).
         features: follower feature set (``FEATURE_SETS``).
-        reward: the training reward (``TrainReward``).
+        reward: the training reward (``TrainReward``; default the recipe's).
         max_cycles: episode length (default: the scenario's).
         seed: base seed of the formations.
         leader_kwargs: passed to the leader factory.
-        env_options: passed to ``formation_env.parallel_env``.
+        env_options: passed to ``formation_env.vector_env``.
     """
 
     def __init__(
@@ -141,48 +189,47 @@ class SharedFollowerVecEnv(VecEnv):
     ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-        self.envs = [formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {}))
-                     for _ in range(n_envs)]
-        env0 = self.envs[0]
-        self.followers = env0.possible_agents[1:]
-        self.n_followers = len(self.followers)
+        self.venv = formation_env.vector_env(scenario, n_envs, max_cycles=max_cycles, **(env_options or {}))
+        self.n_followers = self.venv.n_followers
+        self.followers = [f"follower_{j}" for j in range(1, self.n_followers + 1)]
         self.n_formations = n_envs
-        self.leaders = [make_fixed_policies(leader, env, **(leader_kwargs or {}))["leader"] for env in self.envs]
-        self.features = FollowerFeatures(env0.observation_layout(self.followers[0]), features)
+        self.leader = batched_leader(leader, scenario, n_envs, max_cycles, env_options, **(leader_kwargs or {}))
+        self.features = FollowerFeatures(self.venv.observation_layout("followers"), features)
         self.reward = reward or TrainReward()
         self.render_mode = None
-        super().__init__(n_envs * self.n_followers, self.features.space, env0.action_space(self.followers[0]))
-        self._base_seed = seed
-        self._leader_obs: list[np.ndarray | None] = [None] * n_envs
+        action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        super().__init__(n_envs * self.n_followers, self.features.space, action_space)
+        self.base_seed = seed
+        self._leader_obs: np.ndarray | None = None
         self._actions: np.ndarray | None = None
-        self._started = [False] * n_envs
+        self._started = False
         self.timers = {"env_step": 0.0, "env_reset": 0.0, "leader": 0.0, "features": 0.0}
-        """Wall time [s] spent in the formation envs' ``step``/``reset``, the leader policy and the features."""
+        """Wall time [s] spent in the vector env's ``step``/``reset``, the leader policy and the features."""
 
     # ------------------------------------------------------------------ VecEnv API
 
-    def _formation_seed(self, k: int) -> int | None:
-        slot_seed = self._seeds[k * self.n_followers]
-        if slot_seed is not None:
-            return int(slot_seed)
-        if not self._started[k] and self._base_seed is not None:
-            return int(self._base_seed) + k
-        return None
-
-    def _reset_formation(self, k: int) -> np.ndarray:
+    def _follower_features(self, follower_obs: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
-        obs, _ = self.envs[k].reset(seed=self._formation_seed(k))
-        self.timers["env_reset"] += time.perf_counter() - t0
-        self._started[k] = True
-        _reset_policy(self.leaders[k])
-        self._leader_obs[k] = obs["leader"]
-        return self.features(np.stack([obs[f] for f in self.followers]))
+        out = self.features(follower_obs.reshape(self.num_envs, -1))
+        self.timers["features"] += time.perf_counter() - t0
+        return out
 
     def reset(self) -> np.ndarray:
-        out = np.concatenate([self._reset_formation(k) for k in range(self.n_formations)])
+        m = self.n_followers
+        seeds = [self._seeds[k * m] for k in range(self.n_formations)]
+        if all(s is None for s in seeds):
+            seed = None if self._started or self.base_seed is None else int(self.base_seed)
+        else:
+            seed = [int(s) for s in seeds]
+        t0 = time.perf_counter()
+        obs, _ = self.venv.reset(seed=seed)
+        self.timers["env_reset"] += time.perf_counter() - t0
+        self._started = True
+        self.leader.reset(np.arange(self.n_formations))
+        self._leader_obs = obs["leader"]
         self._seeds = [None] * self.num_envs
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return out
+        return self._follower_features(obs["followers"])
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seeds for the next ``reset()``: formation k gets ``seed + k`` (stored on its first slot)."""
@@ -198,64 +245,50 @@ class SharedFollowerVecEnv(VecEnv):
     def step_wait(self):
         if self._actions is None:
             raise RuntimeError("step_wait() without step_async()")
-        m = self.n_followers
-        actions = self._actions.reshape(self.n_formations, m, -1)
+        if self._leader_obs is None:
+            raise RuntimeError("step() before reset(); call reset() first")
+        m, timers = self.n_followers, self.timers
+        followers = self._actions.reshape(self.n_formations, m, -1)
         self._actions = None
-        obs_out = np.empty((self.num_envs, self.features.size), dtype=np.float32)
-        rewards = np.empty(self.num_envs, dtype=np.float32)
-        dones = np.zeros(self.num_envs, dtype=bool)
+        t0 = time.perf_counter()
+        leader_actions = self.leader(self._leader_obs)
+        t1 = time.perf_counter()
+        obs, rew, terminated, truncated, info = self.venv.step({"leader": leader_actions, "followers": followers})
+        timers["leader"] += t1 - t0
+        timers["env_step"] += time.perf_counter() - t1
+        self._leader_obs = obs["leader"]
+        feats = self._follower_features(obs["followers"])
+        done = terminated | truncated
+        step_info = info.get("final_info", info)  # the infos of the step itself, before any autoreset
+        rewards = self.reward.batch(rew["followers"].reshape(-1), step_info["formation_error"].reshape(-1),
+                                    np.repeat(terminated, m))
         infos: list[dict] = [{} for _ in range(self.num_envs)]
-        timers = self.timers
-        for k, env in enumerate(self.envs):
-            if not env.agents:
-                raise RuntimeError("step() before reset(); call reset() first")
-            t0 = time.perf_counter()
-            act = {"leader": self.leaders[k](self._leader_obs[k])}
-            t1 = time.perf_counter()
-            for j, f in enumerate(self.followers):
-                act[f] = actions[k, j]
-            obs, rew, term, trunc, info = env.step(act)
-            t2 = time.perf_counter()
-            terminated = bool(term["leader"])
-            truncated = bool(trunc["leader"]) and not terminated
-            feats = self.features(np.stack([obs[f] for f in self.followers]))
-            timers["leader"] += t1 - t0
-            timers["env_step"] += t2 - t1
-            timers["features"] += time.perf_counter() - t2
-            sl = slice(k * m, (k + 1) * m)
-            for j, f in enumerate(self.followers):
-                i = k * m + j
-                infos[i] = dict(info[f])
-                rewards[i] = self.reward(rew[f], info[f]["formation_error"], terminated)
-            if terminated or truncated:
-                dones[sl] = True
-                for j in range(m):
-                    infos[k * m + j]["terminal_observation"] = feats[j]
-                    infos[k * m + j]["TimeLimit.truncated"] = truncated
-                feats = self._reset_formation(k)
-            else:
-                self._leader_obs[k] = obs["leader"]
-            obs_out[sl] = feats
-        return obs_out, rewards, dones, infos
+        if done.any():
+            ended = np.flatnonzero(done)
+            terminal = self._follower_features(info["final_obs"]["followers"])
+            for k in ended.tolist():
+                for i in range(k * m, (k + 1) * m):
+                    infos[i] = {"terminal_observation": terminal[i], "TimeLimit.truncated": bool(truncated[k]),
+                                "termination_reason": int(step_info["termination_reason"][k])}
+            self.leader.reset(ended)
+        return feats, rewards, np.repeat(done, m), infos
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
-
-    def _formations(self, indices: VecEnvIndices) -> list[int]:
-        return [i // self.n_followers for i in self._get_indices(indices)]
+        self.venv.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if attr_name == "render_mode":
             return [None for _ in self._get_indices(indices)]
-        return [getattr(self.envs[k], attr_name) for k in self._formations(indices)]
+        value = getattr(self, attr_name) if attr_name in ("base_seed", "n_followers") else getattr(self.venv,
+                                                                                                   attr_name)
+        return [value for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        for k in set(self._formations(indices)):
-            setattr(self.envs[k], attr_name, value)
+        setattr(self.venv, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [getattr(self.envs[k], method_name)(*method_args, **method_kwargs) for k in self._formations(indices)]
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)  # once, not once per slot
+        return [result for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
@@ -275,7 +308,14 @@ def _subproc_worker(remote, parent_remote, kwargs: dict) -> None:
                     venv.seed(data)
                 remote.send(venv.reset())
             elif cmd == "get_attr":
-                remote.send(venv.get_attr(data))
+                name, indices = data
+                remote.send(_guarded(venv.get_attr, name, indices))
+            elif cmd == "set_attr":
+                name, value, indices = data
+                remote.send(_guarded(venv.set_attr, name, value, indices))
+            elif cmd == "env_method":
+                name, args, kwargs_, indices = data
+                remote.send(_guarded(venv.env_method, name, *args, indices=indices, **kwargs_))
             elif cmd == "timers":
                 remote.send(dict(venv.timers))
             elif cmd == "close":
@@ -286,12 +326,20 @@ def _subproc_worker(remote, parent_remote, kwargs: dict) -> None:
         pass
 
 
+def _guarded(fn: Callable, *args: Any, **kwargs: Any) -> tuple[bool, Any]:
+    try:
+        return True, fn(*args, **kwargs)
+    except Exception as exc:  # sent back to the parent, raised there
+        return False, exc
+
+
 class SubprocSharedFollowerVecEnv(VecEnv):
     """``SharedFollowerVecEnv`` split over ``n_workers`` processes, ``n_envs / n_workers`` formations each.
 
     Same slots, seeds, infos and truncation handling as the in-process version (worker w holds formations
-    ``w * n_envs / n_workers ...`` with the same seeds). Only pays when stepping the formations costs more than the
-    inter-process round trip; see the profile in ``baselines/ppo/shipped/README.md``.
+    ``w * n_envs / n_workers ...`` with the same seeds). ``get_attr`` / ``set_attr`` / ``env_method`` ask the worker
+    that holds each requested slot. Only pays when stepping the formations costs more than the inter-process round
+    trip; see the profile in ``baselines/ppo/shipped/README.md``.
     """
 
     def __init__(self, scenario: Any = "paper-2", n_envs: int = 2, n_workers: int = 2, seed: int | None = None,
@@ -315,8 +363,7 @@ class SubprocSharedFollowerVecEnv(VecEnv):
             remote.close()
             self.remotes.append(local)
             self.processes.append(proc)
-        self.remotes[0].send(("get_attr", "n_followers"))
-        self.n_followers = self.remotes[0].recv()[0]
+        self.n_followers = self._ask(0, ("get_attr", ("n_followers", [0])))[0]
         probe = SharedFollowerVecEnv(scenario, n_envs=1, leader="hover", features=kwargs.get("features", "relative"),
                                      max_cycles=kwargs.get("max_cycles"), env_options=kwargs.get("env_options"))
         self.render_mode = None
@@ -324,6 +371,30 @@ class SubprocSharedFollowerVecEnv(VecEnv):
         probe.close()
         self._slots = self.per_worker * self.n_followers
         self._closed = False
+
+    def _ask(self, worker: int, message: tuple) -> Any:
+        self.remotes[worker].send(message)
+        ok, value = self.remotes[worker].recv()
+        if not ok:
+            raise value
+        return value
+
+    def _by_worker(self, indices: VecEnvIndices) -> list[tuple[int, list[int], list[int]]]:
+        """(worker, positions in the request, the worker's local slot indices) for the requested slots."""
+        groups: dict[int, tuple[list[int], list[int]]] = {}
+        for pos, i in enumerate(self._get_indices(indices)):
+            w, local = divmod(int(i), self._slots)
+            groups.setdefault(w, ([], []))
+            groups[w][0].append(pos)
+            groups[w][1].append(local)
+        return [(w, pos, local) for w, (pos, local) in groups.items()]
+
+    def _gather(self, indices: VecEnvIndices, message: Callable[[list[int]], tuple]) -> list[Any]:
+        out: list[Any] = [None] * len(list(self._get_indices(indices)))
+        for w, positions, local in self._by_worker(indices):
+            for pos, value in zip(positions, self._ask(w, message(local))):
+                out[pos] = value
+        return out
 
     def reset(self) -> np.ndarray:
         for w, remote in enumerate(self.remotes):
@@ -371,15 +442,14 @@ class SubprocSharedFollowerVecEnv(VecEnv):
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if attr_name == "render_mode":
             return [None for _ in self._get_indices(indices)]
-        self.remotes[0].send(("get_attr", attr_name))
-        value = self.remotes[0].recv()[0]
-        return [value for _ in self._get_indices(indices)]
+        return self._gather(indices, lambda local: ("get_attr", (attr_name, local)))
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise NotImplementedError("set_attr is not supported by SubprocSharedFollowerVecEnv")
+        for w, _, local in self._by_worker(indices):
+            self._ask(w, ("set_attr", (attr_name, value, local)))
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        raise NotImplementedError("env_method is not supported by SubprocSharedFollowerVecEnv")
+        return self._gather(indices, lambda local: ("env_method", (method_name, method_args, method_kwargs, local)))
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]

@@ -42,7 +42,8 @@ def save_policy(model: Any, path: str | Path, meta: dict, obs_rms: Any = None) -
     meta = dict(meta)
     if obs_rms is not None:
         meta["obs_norm"] = {"mean": obs_rms.mean.tolist(), "var": obs_rms.var.tolist(),
-                            "clip": float(meta.get("clip_obs", 10.0)), "epsilon": 1e-8}
+                            "count": float(obs_rms.count), "clip": float(meta.get("clip_obs", 10.0)),
+                            "epsilon": 1e-8}
     with zipfile.ZipFile(buffer, "a") as zf:
         zf.writestr(META_NAME, json.dumps(meta, indent=1))
     write_atomic(path, buffer.getvalue())

@@ -87,10 +87,10 @@ class TrainConfig:
     features: str = "relative"
     normalize_obs: bool = False
     max_cycles: int | None = None
-    env_clip: float = 1.0
-    alive_bonus: float = 1.0
-    formation_l1: float = 1.0
-    crash_penalty: float = 50.0
+    env_clip: float = TrainReward.env_clip  # the reward's defaults are defined once, in TrainReward
+    alive_bonus: float = TrainReward.alive_bonus
+    formation_l1: float = TrainReward.formation_l1
+    crash_penalty: float = TrainReward.crash_penalty
     n_steps: int = 1024
     batch_size: int = 512
     n_epochs: int = 10
@@ -508,6 +508,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
         if cfg.normalize_obs and meta.get("obs_norm"):
             venv.obs_rms.mean = np.asarray(meta["obs_norm"]["mean"])
             venv.obs_rms.var = np.asarray(meta["obs_norm"]["var"])
+            venv.obs_rms.count = float(meta["obs_norm"].get("count", venv.obs_rms.count))
         model = PPO.load(ckpt, env=venv, device="cpu", tensorboard_log=str(out / "tb"))
         log(f"resuming from {ckpt} ({model.num_timesteps} steps)")
         bc_stats = {}

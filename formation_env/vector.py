@@ -1,0 +1,294 @@
+"""``formation_env.vector_env``: E formations in one object, arrays in and out (no per-agent dicts).
+
+## Description
+``FormationVectorEnv`` is the batched world (``formation_env.world``) with B = E formations of one scenario. Each
+formation is the task of ``formation_env.parallel_env``; the vector env only changes the packaging: every quantity
+is an array with the formation on axis 0 and, for followers, follower i - 1 on axis 1.
+
+## Spaces
+* observations ``{"leader": float32 (E, n_L), "followers": float32 (E, M, n_F)}`` (the layouts of
+  ``env.observation_layout``: ``layouts["leader"]``, ``layouts["followers"]``);
+* actions ``{"leader": (E, 4), "followers": (E, M, 4)}``, normalised in [-1, 1] like the parallel env's (finite
+  values outside the box are clipped and flagged in ``infos["action_clipped"]``).
+
+## Step
+``obs, rewards, terminated, truncated, infos = venv.step(actions)``: rewards ``{"leader": (E,), "followers":
+(E, M)}`` float64; ``terminated``, ``truncated`` bool (E,) (the team of a formation ends together); ``infos`` a dict
+of arrays: per follower (E, M) ``formation_error``, ``slot_error``, ``velocity_error``, ``attitude_error``,
+``speed``, ``speed_violation``, ``message_age``, ``connected`` (bool), ``action_clipped`` (bool); per formation
+(E,) ``leader_formation_error`` (RMS over the followers), ``leader_slot_error``, ``leader_velocity_error``,
+``leader_attitude_error``, ``leader_speed``, ``leader_speed_violation``, ``leader_action_clipped`` and
+``termination_reason`` (int codes, ``formation_env.TERMINATION_REASONS``). The privileged quantities
+(``formation_env.PRIVILEGED_INFOS``: errors, speed) are for evaluation, not inputs.
+
+## Autoreset: Gymnasium's ``SAME_STEP`` mode
+A formation whose episode ends in a step is reset inside that same step: the returned ``obs`` and ``infos`` rows of
+that formation are the first of its next episode, while ``rewards``, ``terminated`` and ``truncated`` belong to the
+step that ended it. Then (only in steps where some formation ended) ``infos`` also holds
+
+* ``final_obs``: ``{"leader": (E, n_L), "followers": (E, M, n_F)}``, the observations the step reached before any
+  reset (rows of formations that did not end equal ``obs``);
+* ``final_info``: the infos dict (same keys) before the reset;
+* ``_final_obs``, ``_final_info``: bool (E,), which formations ended (Gymnasium's mask convention).
+
+``metadata["autoreset_mode"]`` says so (``gymnasium.vector.AutoresetMode.SAME_STEP``). An autoreset does not
+re-seed: each formation continues its own generator, like ``parallel_env.reset()`` without a seed.
+
+## Seeding and identity with ``parallel_env``
+``reset(seed=S)`` (or ``vector_env(..., seed=S)`` and a first ``reset()``) seeds formation e with ``S + e``; a list
+of E seeds seeds each. Formation e then flies bit for bit like ``parallel_env(...)`` after ``reset(seed=S + e)``,
+its automatic resets like ``reset()`` (``tests/test_vector.py``).
+
+## Bad input
+Actions that are not a dict with exactly ``leader`` and ``followers``, have a wrong shape, a non-numeric dtype or
+NaN/inf raise ``ValueError`` naming the key, formation and agent; the world is left unchanged bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from formation_env import actions as act
+from formation_env.config import EnvConfig
+from formation_env.observations import ObservationLayout
+from formation_env.scenarios import Scenario, make_scenario
+from formation_env.world import FormationWorld
+
+LeaderPolicy = Callable[[np.ndarray], np.ndarray]
+
+
+class FormationVectorEnv:
+    """E formations of one scenario stepped together (see the module docstring).
+
+    Args:
+        scenario: built-in name or ``Scenario``.
+        num_envs: E >= 1, the number of formations.
+        max_cycles: episode length (default ``scenario.max_cycles``).
+        seed: seed of the first ``reset()`` when it is given none (formation e gets ``seed + e``).
+        parallel: step the formations on numba's threads when E >= 32 (default); False: on the calling thread.
+        **options: the fields of ``EnvConfig`` (unknown names are rejected).
+    """
+
+    metadata = {"name": "formation_vector_v0", "autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, scenario: str | Scenario = "paper-2", num_envs: int = 1, max_cycles: int | None = None,
+                 seed: int | None = None, parallel: bool = True, **options: Any) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+        self.config = EnvConfig.from_options(options)
+        self.scenario = make_scenario(scenario)
+        self.max_cycles = int(self.scenario.max_cycles if max_cycles is None else max_cycles)
+        if self.max_cycles < 1:
+            raise ValueError(f"max_cycles must be >= 1, got {max_cycles!r}")
+        self.num_envs = int(num_envs)
+        self.n_followers = m = self.scenario.n_followers
+        self.world = FormationWorld(self.scenario, self.num_envs, self.config, self.max_cycles, parallel=parallel)
+        self.layouts = {"leader": self.world.builder.leader, "followers": self.world.builder.follower}
+        self.single_observation_space = spaces.Dict({
+            "leader": self.world.builder.leader.space(),
+            "followers": batch_space(self.world.builder.follower.space(), m),
+        })
+        box = spaces.Box(-1.0, 1.0, (act.ACTION_DIM,), np.float32)
+        self.single_action_space = spaces.Dict({"leader": box, "followers": batch_space(box, m)})
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._seed = seed
+        self._started = False
+        self.closed = False
+
+    # ------------------------------------------------------------------ helpers
+
+    def observation_layout(self, group: str) -> ObservationLayout:
+        """The named layout of the ``"leader"`` or ``"followers"`` observations (last axis)."""
+        if group not in self.layouts:
+            raise ValueError(f"unknown group {group!r}; groups: {list(self.layouts)}")
+        return self.layouts[group]
+
+    def true_states(self) -> np.ndarray:
+        """True states (E, M + 1, 13) (for evaluation; not part of any observation)."""
+        return self.world.states.copy()
+
+    @property
+    def elapsed_steps(self) -> np.ndarray:
+        """Control steps since each formation's last reset (E,)."""
+        return self.world.k.copy()
+
+    # ------------------------------------------------------------------ reset / step
+
+    def reset(self, *, seed: int | Sequence[int] | None = None, options: dict[str, Any] | None = None):
+        """Reset every formation; returns ``obs, infos`` (module docstring). ``seed``: an int S (formation e gets
+        S + e), a sequence of E ints, or None (the constructor's seed at the first reset, else each formation
+        continues its own generator)."""
+        if options:
+            gymnasium.logger.warn(f"vector_env.reset: ignoring unknown option(s) {sorted(options)}")
+        seeds = self._seeds(seed)
+        world = self.world
+        for e, s in enumerate(seeds):
+            if s is not None or world.rngs[e] is None:
+                world.seed(e, s)
+        world.reset_formations(np.arange(self.num_envs))
+        self._started = True
+        return self._observations(), self._infos(np.zeros((self.num_envs, self.n_followers + 1), dtype=bool))
+
+    def _seeds(self, seed: int | Sequence[int] | None) -> list[int | None]:
+        if seed is None:
+            seed = self._seed if not self._started else None
+            if seed is None:
+                return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            if seed < 0:
+                raise ValueError(f"seed must be >= 0, got {seed!r}")
+            return [int(seed) + e for e in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs or not all(isinstance(s, (int, np.integer)) and s >= 0 for s in seeds):
+            raise ValueError(f"seed must be an int, None or {self.num_envs} non-negative ints, got {seed!r}")
+        return [int(s) for s in seeds]
+
+    def step(self, actions: dict[str, np.ndarray]):
+        """One control step of every formation (module docstring)."""
+        if not self._started:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        rows, clipped = self._validated_actions(actions)
+        world = self.world
+        world.step(rows)
+        obs = self._observations()
+        rewards = {"leader": -world.metrics[:, 0, 0], "followers": -world.metrics[:, 0, 1:]}
+        terminated = world.reason != 0
+        truncated = ~terminated & (world.k >= self.max_cycles)
+        infos = self._infos(clipped)
+        done = terminated | truncated
+        if done.any():
+            ended = np.flatnonzero(done)
+            final_obs = {"leader": obs["leader"].copy(), "followers": obs["followers"].copy()}
+            final_info = {key: value.copy() for key, value in infos.items()}
+            world.reset_formations(ended, fresh_outputs=False)  # writes the new episodes' rows into obs, infos
+            clipped[ended] = False
+            infos.update(final_obs=final_obs, final_info=final_info, _final_obs=done.copy(), _final_info=done.copy())
+        return obs, rewards, terminated, truncated, infos
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        return {"leader": self.world.leader_obs, "followers": self.world.follower_obs}
+
+    def _infos(self, clipped: np.ndarray) -> dict[str, np.ndarray]:
+        """Views into the world's outputs of this step (fresh arrays every step; an autoreset writes the new
+        episodes' rows into them, after ``final_info`` was copied)."""
+        metrics = self.world.metrics
+        follower, leader = metrics[:, :, 1:], metrics[:, :, 0]
+        return {
+            "formation_error": follower[:, 1], "velocity_error": follower[:, 2], "attitude_error": follower[:, 3],
+            "speed": follower[:, 4], "speed_violation": follower[:, 5], "message_age": follower[:, 6],
+            "slot_error": follower[:, 7], "leader_slot_error": leader[:, 7],
+            "connected": self.world.visible, "action_clipped": clipped[:, 1:],
+            "leader_formation_error": leader[:, 1], "leader_velocity_error": leader[:, 2],
+            "leader_attitude_error": leader[:, 3], "leader_speed": leader[:, 4], "leader_speed_violation": leader[:, 5],
+            "leader_action_clipped": clipped[:, 0], "termination_reason": self.world.reason,
+        }
+
+    def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(E, M + 1, 4) float64 rows clipped into the box and the clipped flags (E, M + 1); raises ValueError."""
+        e, m = self.num_envs, self.n_followers
+        if not isinstance(actions, dict) or set(actions) != {"leader", "followers"}:
+            keys = sorted(actions) if isinstance(actions, dict) else type(actions).__name__
+            raise ValueError(f"actions must be a dict with exactly the keys 'leader' and 'followers', got {keys}")
+        rows = np.empty((e, m + 1, act.ACTION_DIM))
+        for key, shape, target in (("leader", (e, act.ACTION_DIM), rows[:, 0]),
+                                   ("followers", (e, m, act.ACTION_DIM), rows[:, 1:])):
+            a = actions[key] if isinstance(actions[key], np.ndarray) else np.asarray(actions[key])
+            if a.dtype.kind not in "fiu":
+                raise ValueError(f"actions[{key!r}] must be real numbers, got dtype {a.dtype}")
+            if a.shape != shape:
+                raise ValueError(f"actions[{key!r}] must have shape {shape}, got {a.shape}")
+            target[...] = a
+        flat = rows.reshape(-1, act.ACTION_DIM)
+        clipped = np.empty(flat.shape[0], dtype=np.bool_)
+        bad = act.clip_actions(flat, clipped)
+        if bad >= 0:
+            formation, agent = divmod(bad, m + 1)
+            who = "leader" if agent == 0 else f"follower_{agent}"
+            raise ValueError(f"actions of formation {formation}, {who}, are not finite: {flat[bad]!r}")
+        return rows, clipped.reshape(e, m + 1)
+
+    def follower_view(self, leader: str | LeaderPolicy = "hover") -> FollowerVectorEnv:
+        """This env as a ``gymnasium.vector.VectorEnv`` over the E * M followers (``FollowerVectorEnv``)."""
+        return FollowerVectorEnv(self, leader)
+
+    def close(self) -> None:
+        self.closed = True
+
+    def __repr__(self) -> str:
+        return f"FormationVectorEnv({self.scenario.name!r}, num_envs={self.num_envs})"
+
+
+class FollowerVectorEnv(gymnasium.vector.VectorEnv):
+    """The followers of a ``FormationVectorEnv`` as a ``gymnasium.vector.VectorEnv`` for single-policy libraries.
+
+    Slot ``e * M + j`` is ``follower_{j+1}`` of formation e (one shared policy, parameter sharing); the leader of
+    every formation flies a fixed batched policy, ``leader(obs (E, n_L)) -> actions (E, 4)`` (``"hover"``: zeros).
+    Observations (E * M, n_F) float32, rewards (E * M,), terminated / truncated (E * M,) (a formation's followers
+    end together), infos a dict of (E * M,) arrays (per-formation values repeated per follower). Autoreset:
+    ``SAME_STEP``, like the vector env; ``infos["final_obs"]`` is then an (E * M, n_F) array (rows valid where
+    ``infos["_final_obs"]``).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, venv: FormationVectorEnv, leader: str | LeaderPolicy = "hover") -> None:
+        if leader == "hover":
+            leader = _hover_leader
+        elif not callable(leader):
+            raise ValueError(f"leader must be 'hover' or a callable obs (E, n_L) -> actions (E, 4), got {leader!r}")
+        self.venv = venv
+        self.leader = leader
+        self.n_followers = venv.n_followers
+        self.num_envs = venv.num_envs * venv.n_followers
+        self.single_observation_space = venv.layouts["followers"].space()
+        self.single_action_space = spaces.Box(-1.0, 1.0, (act.ACTION_DIM,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._leader_obs: np.ndarray | None = None
+
+    def reset(self, *, seed: int | Sequence[int] | None = None, options: dict[str, Any] | None = None):
+        obs, infos = self.venv.reset(seed=seed, options=options)
+        self._leader_obs = obs["leader"]
+        return self._flat_obs(obs), self._flat_infos(infos)
+
+    def step(self, actions: np.ndarray):
+        if self._leader_obs is None:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        a = actions if isinstance(actions, np.ndarray) else np.asarray(actions)
+        if a.shape != (self.num_envs, act.ACTION_DIM):
+            raise ValueError(f"actions must have shape {(self.num_envs, act.ACTION_DIM)}, got {a.shape}")
+        leader_actions = np.asarray(self.leader(self._leader_obs))
+        obs, rewards, terminated, truncated, infos = self.venv.step(
+            {"leader": leader_actions, "followers": a.reshape(self.venv.num_envs, self.n_followers, -1)})
+        self._leader_obs = obs["leader"]
+        m = self.n_followers
+        flat_infos = self._flat_infos({k: v for k, v in infos.items() if k not in ("final_obs", "final_info")})
+        if "final_obs" in infos:
+            flat_infos["final_obs"] = self._flat_obs(infos["final_obs"])
+            flat_infos["final_info"] = self._flat_infos(infos["final_info"])
+        return (self._flat_obs(obs), rewards["followers"].reshape(-1), np.repeat(terminated, m),
+                np.repeat(truncated, m), flat_infos)
+
+    def _flat_obs(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return obs["followers"].reshape(self.num_envs, -1)
+
+    def _flat_infos(self, infos: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        m = self.n_followers
+        return {k: v.reshape(-1) if v.ndim == 2 else np.repeat(v, m) for k, v in infos.items()}
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.venv.close()
+
+
+def _hover_leader(obs: np.ndarray) -> np.ndarray:
+    return np.zeros((obs.shape[0], act.ACTION_DIM), dtype=np.float32)

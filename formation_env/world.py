@@ -1,0 +1,403 @@
+"""The batched world: B formations of M + 1 quadrotors stepped together in compiled code.
+
+One ``FormationWorld`` holds the states ``(B, M + 1, 13)`` of B independent formations of one scenario, each with its
+own step counter, broadcast channel (eq. 8: loss, delay, message age) and seeded generator. One ``step`` maps every
+formation's normalised actions to inputs (eq. 4), integrates eq. 2, broadcasts w_L (eq. 8), senses (eqs. 5-6),
+fills the observations, evaluates the stage costs (eqs. 9, 12, 17) and the termination checks, all in one compiled
+pass over the formations (``numba`` ``prange``: parallel when B is large enough to pay for the threads).
+
+Nothing here is a second copy of the physics: the per-formation work calls the same kernels as the rest of the
+package (``dynamics._step_batch``, ``actions._action_to_input_rows``, ``sensing.relative_geometry`` /
+``_measure_rows``, ``communication.transmit_row``, ``observations._fill_observations``, ``rewards.stage_costs``,
+``termination._check``). ``FormationParallelEnv`` is the world with B = 1; ``formation_env.vector_env`` is the world
+with B = ``num_envs``. Random draws (start states, message loss, sensing noise) come from each formation's own
+generator in the same order as a single env, so formation b flies bit for bit like a ``parallel_env`` seeded alike.
+
+Per-agent metrics of the last step, ``metrics`` (B, 8, M + 1), rows in ``METRIC_NAMES`` order: stage cost (the
+reward is its negative; the crash penalty on a non-finite or out-of-bounds end), formation error, velocity error,
+attitude error, speed, speed violation, message age, slot error.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+from gymnasium.utils import seeding
+
+from formation_env import actions as act
+from formation_env import dynamics
+from formation_env.communication import MESSAGE_DIM, draw_deliveries, transmit_row
+from formation_env.config import EnvConfig
+from formation_env.observations import ObservationBuilder, _fill_observations
+from formation_env.rewards import input_scale, slot_errors, stage_costs
+from formation_env.scenarios import DisplacedStart, ReferenceTable, Scenario
+from formation_env.sensing import _measure_rows, draw_noise, relative_geometry
+from formation_env.termination import DISCONNECTED_CODE, STATE_BOUNDS, TERMINATION_REASONS, UNDEFINED_COST, _check
+
+METRIC_NAMES = ("cost", "formation_error", "velocity_error", "attitude_error", "speed", "speed_violation",
+                "message_age", "slot_error")
+N_METRICS = len(METRIC_NAMES)
+UNDEFINED_COST_CODES = np.array([TERMINATION_REASONS.index(r) for r in UNDEFINED_COST], dtype=np.int64)
+PARALLEL_MIN_FORMATIONS = 32  # below this, the serial kernel is faster than waking numba's threads
+
+
+class FormationWorld:
+    """B formations of one scenario (see the module docstring).
+
+    Args:
+        scenario: the task (``Scenario``).
+        n_formations: B >= 1.
+        config: the env options (``EnvConfig``).
+        max_cycles: episode length in control steps (sizes the reference table).
+        parallel: run the compiled step on numba's threads (``prange`` over formations) when B >= 32 (default);
+            False keeps it on the calling thread.
+
+    Attributes:
+        states: true states (B, M + 1, 13), row 0 of each formation the leader.
+        k: control steps since each formation's reset (B,).
+        rngs: each formation's generator (``None`` until it is seeded).
+        leader_obs, follower_obs: float32 observations (B, D_L), (B, M, D_F) of the last step or reset.
+        metrics: (B, 8, M + 1) per-agent quantities of the last step (``METRIC_NAMES``).
+        visible: (B, M) bool, follower i within the leader's radius.
+        reason: (B,) termination code of the last step (``formation_env.termination``; 0 = none).
+    """
+
+    def __init__(self, scenario: Scenario, n_formations: int, config: EnvConfig, max_cycles: int,
+                 parallel: bool = True) -> None:
+        if int(n_formations) != n_formations or n_formations < 1:
+            raise ValueError(f"n_formations must be an integer >= 1, got {n_formations!r}")
+        b, m = int(n_formations), scenario.n_followers
+        self.parallel = bool(parallel)
+        self.scenario, self.config, self.n_formations, self.n_followers = scenario, config, b, m
+        self.max_cycles = int(max_cycles)
+        params = scenario.all_params()
+        self.params = params
+        self._packed_params = dynamics.pack_params(params)
+        self._limit_rows = np.tile(act.pack_limits(params), (b, 1))  # per agent row, tiled over the formations
+        self._param_rows = np.tile(self._packed_params, (b, 1))
+        self.u_hover = np.array([[p.hover_thrust, 0.0, 0.0, 0.0] for p in params])
+        self._u_scale = np.stack([input_scale(p) for p in params])
+        self._v_max = np.array([p.v_max for p in params])
+        self._weights = config.cost_weights.packed()
+        self._chi_hat_FL = np.ascontiguousarray(scenario.chi_hat_FL_array)
+        self._cos_max_tilt = float(np.cos(np.deg2rad(scenario.max_tilt_deg)))
+        self._crash_penalty = float(config.cost_weights.crash_penalty)
+        self._reference = ReferenceTable(scenario, self.max_cycles + scenario.horizon + 1)  # chunked
+        self._table, self._table_start = self._reference.cover(0, scenario.horizon)
+        self.builder = ObservationBuilder(m, scenario.horizon, config.include_position, self._chi_hat_FL,
+                                          config.broadcast_position, self.known_bounds())
+        self._noise = config.sensing_noise
+        self._comm = config.comm
+        delay = self._comm.delay_steps
+        self.states = np.zeros((b, m + 1, dynamics.STATE_DIM))
+        self.states[:, :, 9] = 1.0
+        self.k = np.zeros(b, dtype=np.int64)
+        self.rngs: list[np.random.Generator | None] = [None] * b
+        self.history = np.zeros((b, delay + 1, MESSAGE_DIM))
+        self.head = np.zeros(b, dtype=np.int64)
+        self.received = np.zeros((b, m, MESSAGE_DIM))
+        self.age = np.zeros((b, m))
+        self._u = np.zeros((b, m + 1, act.ACTION_DIM))
+        self._zero_range = np.zeros((b, 2, m))  # noise-free measurement noise (leader's, followers')
+        self._zero_bearing = np.zeros((b, 2, m, 3))
+        self._no_loss = np.ones((b, 0), dtype=np.bool_)
+        self._new_outputs()
+
+    def known_bounds(self) -> tuple[tuple[str, float, float], ...]:
+        """The observation ranges known from the task: ranges d in [0, r] (eq. 6, read at most r), the message age
+        in [0, max_cycles + delay] (it starts at d and grows by at most one per step), the offsets chi_hat and the
+        reference velocity (within the extremes of their values)."""
+        chi = float(np.abs(self._chi_hat_FL).max())
+        bounds = (("d_", 0.0, float(self.scenario.sensing_radius)),
+                  ("message_age", 0.0, float(self.max_cycles + self.config.comm.delay_steps)),
+                  ("chi_hat", -chi, chi))
+        if len(self._table) < self._reference.n_steps:  # chunked: the extremes of v_hat are not known up front
+            return bounds
+        v_lo, v_hi = float(self._table.min()), float(self._table.max())
+        return (*bounds, ("v_hat", v_lo, v_hi), ("w_v_hat_L", v_lo, v_hi))
+
+    # ------------------------------------------------------------------ the reference velocity (eq. 19)
+
+    def v_hat_at(self, formation: int) -> np.ndarray:
+        """v_hat_L of ``formation`` at its current step (3,)."""
+        return self._table[self.k[formation] - self._table_start]
+
+    def _cover_reference(self, lo: int, hi: int) -> None:
+        """Hold the v_hat rows of the control steps lo .. hi in the table the kernels read (``ReferenceTable``)."""
+        self._table, self._table_start = self._reference.cover(lo, hi)
+
+    # ------------------------------------------------------------------ outputs
+
+    def _new_outputs(self, alloc=np.zeros) -> None:
+        b, m = self.n_formations, self.n_followers
+        self.leader_obs = alloc((b, self.builder.leader.size), dtype=np.float32)
+        self.follower_obs = alloc((b, m, self.builder.follower.size), dtype=np.float32)
+        self.metrics = alloc((b, N_METRICS, m + 1))
+        self.visible = alloc((b, m), dtype=np.bool_)
+        self.reason = alloc(b, dtype=np.int64)
+
+    # ------------------------------------------------------------------ seeding and reset
+
+    def seed(self, formation: int, seed: int | None) -> None:
+        """A fresh generator for ``formation`` (Gymnasium's ``seeding.np_random``, as ``parallel_env.reset``)."""
+        self.rngs[formation], _ = seeding.np_random(seed)
+
+    def reset_formations(self, rows: Sequence[int] | np.ndarray, initial_states: np.ndarray | None = None,
+                         fresh_outputs: bool = True) -> None:
+        """Reset the formations ``rows``: start states drawn from each one's generator (or ``initial_states``
+        (len(rows), M + 1, 13), already validated), k = 0, channel primed with the first broadcast, observed.
+
+        With ``fresh_outputs`` the output arrays are new ones (arrays handed out before are left untouched);
+        otherwise the rows are overwritten in place (the vector env's autoreset).
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        if initial_states is None:
+            for b in rows.tolist():
+                if self.rngs[b] is None:
+                    self.seed(b, None)
+            self.states[rows] = self._sample_starts([self.rngs[b] for b in rows.tolist()])
+        else:
+            self.states[rows] = initial_states
+        self._cover_reference(0, self.scenario.horizon)  # the windows of a fresh episode
+        messages = np.empty((len(rows), MESSAGE_DIM))  # w_L of eq. 8 at k = 0
+        messages[:, : dynamics.STATE_DIM] = self.states[rows, 0]
+        messages[:, dynamics.STATE_DIM :] = self._table[0 - self._table_start]
+        self.history[rows] = messages[:, None]
+        self.received[rows] = messages[:, None]
+        self.head[rows] = 0
+        self.age[rows] = self._comm.delay_steps
+        self._u[rows] = self.u_hover
+        self.k[rows] = 0
+        if fresh_outputs:
+            self._new_outputs()
+        range_noise, bearing_noise = self._draw_noise(rows)
+        parallel = self.parallel and len(rows) >= PARALLEL_MIN_FORMATIONS
+        if parallel:
+            _prepare_threads()
+        kernel = _observe_parallel if parallel else _observe_serial
+        kernel(_n_chunks(len(rows), parallel), rows, *self._kernel_args(range_noise, bearing_noise))
+
+    def _sample_starts(self, rngs: list) -> np.ndarray:
+        """Start states from each generator (the default sampler batched; any other one formation by one)."""
+        sampler = self.scenario.initial_conditions
+        if isinstance(sampler, DisplacedStart):
+            return sampler.sample_many(self.scenario, rngs)
+        return np.stack([self.scenario.sample_initial_states(rng) for rng in rngs])
+
+    # ------------------------------------------------------------------ step
+
+    def step(self, actions: np.ndarray) -> None:
+        """Advance every formation one control step with validated, clipped actions (B, M + 1, 4) in [-1, 1]."""
+        if actions.shape != self._u.shape:
+            raise ValueError(f"actions must have shape {self._u.shape}, got {actions.shape}")
+        rows = np.arange(self.n_formations)
+        self._cover_reference(int(self.k.min()) + 1, int(self.k.max()) + 1 + self.scenario.horizon)
+        got = self._draw_deliveries(rows)
+        range_noise, bearing_noise = self._draw_noise(rows)
+        self._new_outputs(np.empty)  # the step writes every entry
+        parallel = self.parallel and self.n_formations >= PARALLEL_MIN_FORMATIONS
+        if parallel:
+            _prepare_threads()
+        kernel = _step_parallel if parallel else _step_serial
+        kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64),
+               self._limit_rows, self._param_rows, self.scenario.delta, dynamics.RK4_SUBSTEPS, self.history,
+               self.head, got, self._comm.delay_steps, *self._kernel_args(range_noise, bearing_noise))
+
+    # ------------------------------------------------------------------ random draws (each formation's generator)
+
+    def _draw_deliveries(self, rows: np.ndarray) -> np.ndarray:
+        p = self._comm.loss_probability
+        if p <= 0.0:
+            return self._no_loss
+        got = np.empty((self.n_formations, self.n_followers), dtype=np.bool_)
+        for b in rows.tolist():
+            got[b] = draw_deliveries(p, self.n_followers, self.rngs[b])
+        return got
+
+    def _draw_noise(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sensing noise per formation: the leader's measurement (range, bearing), then the followers' (eq. 6)."""
+        if not self._noise.enabled:
+            return self._zero_range, self._zero_bearing
+        m = self.n_followers
+        range_noise = np.zeros((self.n_formations, 2, m))
+        bearing_noise = np.zeros((self.n_formations, 2, m, 3))
+        for b in rows.tolist():
+            for side in (0, 1):
+                range_noise[b, side], bearing_noise[b, side] = draw_noise(self._noise, m, self.rngs[b])
+        return range_noise, bearing_noise
+
+    def _kernel_args(self, range_noise: np.ndarray, bearing_noise: np.ndarray) -> tuple:
+        sc = self.scenario
+        return (self.states, self.k, self._table, self._table_start, sc.horizon, self._chi_hat_FL,
+                self._cos_max_tilt, sc.collision_distance, sc.sensing_radius, STATE_BOUNDS, UNDEFINED_COST_CODES,
+                self._crash_penalty, range_noise, bearing_noise, self.received, self.age,
+                self.config.include_position, self.builder.message_start, self.config.terminate_on_disconnect,
+                self._u, self.u_hover, self._u_scale, self._v_max, self._weights, self.leader_obs, self.follower_obs,
+                self.metrics, self.visible, self.reason)
+
+
+# --------------------------------------------------------------------------------------------- compiled kernels
+
+
+@numba.njit(cache=True)
+def _finite_stand_in(states, bounds):  # pragma: no cover - compiled
+    """``np.clip(np.nan_to_num(states, nan=0, posinf=0, neginf=0), -bounds, bounds)``: the finite state a formation
+    that ended non-finite or out of bounds is observed at (its reward is the crash penalty)."""
+    out = states.copy()
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            x = out[i, j]
+            if not np.isfinite(x):
+                x = 0.0
+            out[i, j] = min(max(x, -bounds[j]), bounds[j])
+    return out
+
+
+@numba.njit(cache=True)
+def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds, undefined_codes,
+                 crash_penalty, range_noise, bearing_noise, received, age, include_position, message_start,
+                 terminate_on_disconnect, u, u_hover, u_scale, v_max, weights, leader_obs, follower_obs, metrics,
+                 visible, chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F):  # pragma: no cover - compiled
+    """Termination check, sensing (eqs. 5-6), observations and stage costs (eqs. 9, 12, 17) of one formation;
+    returns its termination code. ``chi_LF`` ... ``beta_F`` are scratch arrays (M, 3) / (M,)."""
+    code = _check(states, cos_max_tilt, collision_distance, bounds)
+    undefined = False
+    for c in undefined_codes:
+        undefined |= code == c
+    if undefined:  # observe a finite stand-in (the episode ends here; the reward is the crash penalty)
+        states = _finite_stand_in(states, bounds)
+    m = states.shape[0] - 1
+    relative_geometry(states, chi_LF, chi_FL, dist)
+    for i in range(m):
+        visible[i] = dist[i] <= radius  # eq. 5
+    _measure_rows(chi_LF, dist, visible, range_noise[0], bearing_noise[0], d_L, beta_L)
+    _measure_rows(chi_FL, dist, visible, range_noise[1], bearing_noise[1], d_F, beta_F)
+    for i in range(m):  # a range sensor reads at most r (noise cannot push a reading past it)
+        d_L[i] = min(d_L[i], radius)
+        d_F[i] = min(d_F[i], radius)
+    _fill_observations(states, window, chi_hat_FL, d_F, beta_F, d_L, beta_L, visible, received, age,
+                       include_position, message_start, leader_obs, follower_obs)
+    stage_costs(states, u, u_hover, u_scale, v_max, window[0], chi_hat_FL, chi_LF, chi_FL, visible, weights,
+                metrics[0], metrics[1], metrics[2], metrics[3], metrics[4])
+    if undefined:
+        for i in range(m + 1):
+            metrics[0, i] = crash_penalty
+    for i in range(m + 1):
+        excess = metrics[4, i] - v_max[i]
+        metrics[5, i] = excess if (excess > 0.0 or excess != excess) else 0.0  # np.maximum(excess, 0)
+    metrics[6, 0] = 0.0
+    for i in range(m):
+        metrics[6, i + 1] = age[i]
+    slot_errors(states, chi_hat_FL, metrics[7])
+    if code == 0 and terminate_on_disconnect:
+        for i in range(m):
+            if not visible[i]:
+                code = DISCONNECTED_CODE
+                break
+    return code
+
+
+def _compile(kernel_source, parallel: bool):
+    """``numba.njit(cache=True, parallel=parallel)`` of a kernel built by ``kernel_source(parallel)``. The flag is a
+    closure variable of the kernel, so that the serial and the parallel build get distinct on-disk cache entries
+    (numba keys its cache by code and closure, not by compile flags)."""
+    return numba.njit(cache=True, parallel=parallel)(kernel_source(parallel))
+
+
+def _observe_source(parallel: bool):
+    def _observe_rows(n_chunks, rows, states, k, table, table_start, horizon, chi_hat_FL, cos_max_tilt,
+                      collision_distance, radius, bounds, undefined_codes, crash_penalty, range_noise, bearing_noise,
+                      received, age, include_position, message_start, terminate_on_disconnect, u, u_hover, u_scale,
+                      v_max, weights, leader_obs, follower_obs, metrics, visible, reason):  # pragma: no cover
+        """``_observe_one`` for the formations ``rows``, in ``n_chunks`` chunks (one scratch set per chunk)."""
+        m = states.shape[1] - 1
+        n = rows.shape[0]
+        assert parallel in (True, False)  # the closure variable that tells the cache entries apart
+        for c in numba.prange(n_chunks):
+            chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
+            d_L, beta_L, d_F, beta_F = np.empty(m), np.empty((m, 3)), np.empty(m), np.empty((m, 3))
+            for ii in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+                b = rows[ii]
+                window = table[k[b] - table_start : k[b] - table_start + horizon + 1]
+                reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius,
+                                         bounds, undefined_codes, crash_penalty, range_noise[b], bearing_noise[b],
+                                         received[b], age[b], include_position, message_start,
+                                         terminate_on_disconnect, u[b], u_hover, u_scale, v_max, weights,
+                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], chi_LF, chi_FL,
+                                         dist, d_L, beta_L, d_F, beta_F)
+
+    return _observe_rows
+
+
+def _step_source(parallel: bool):
+    def _step_rows(n_chunks, actions, limit_rows, param_rows, dt, substeps, history, head, got, delay, states, k, table,
+                   table_start, horizon, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds, undefined_codes,
+                   crash_penalty, range_noise, bearing_noise, received, age, include_position, message_start,
+                   terminate_on_disconnect, u, u_hover, u_scale, v_max, weights, leader_obs, follower_obs, metrics,
+                   visible, reason):  # pragma: no cover - compiled
+        """One control step of every formation, in ``n_chunks`` chunks of consecutive formations: eq. 4 and eq. 2 over
+        the chunk's agent rows at once, then per formation the broadcast of eq. 8 and ``_observe_one``.
+        ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5)."""
+        n_formations, n_agents = states.shape[0], states.shape[1]
+        m = n_agents - 1
+        flat_states = states.reshape(n_formations * n_agents, dynamics.STATE_DIM)
+        flat_actions = actions.reshape(n_formations * n_agents, act.ACTION_DIM)
+        flat_u = u.reshape(n_formations * n_agents, act.ACTION_DIM)
+        assert parallel in (True, False)  # the closure variable that tells the cache entries apart
+        for c in numba.prange(n_chunks):
+            lo, hi = c * n_formations // n_chunks, (c + 1) * n_formations // n_chunks
+            r0, r1 = lo * n_agents, hi * n_agents
+            act._action_to_input_rows(flat_actions[r0:r1], limit_rows[r0:r1], flat_u[r0:r1])
+            chunk_states = flat_states[r0:r1]
+            # row by row, so in place is safe
+            dynamics._step_batch(chunk_states, flat_u[r0:r1], param_rows[r0:r1], dt, substeps, chunk_states)
+            message = np.empty(MESSAGE_DIM)
+            chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
+            d_L, beta_L, d_F, beta_F = np.empty(m), np.empty((m, 3)), np.empty(m), np.empty((m, 3))
+            for b in range(lo, hi):
+                k[b] += 1
+                for j in range(dynamics.STATE_DIM):
+                    message[j] = states[b, 0, j]
+                for j in range(3):
+                    message[dynamics.STATE_DIM + j] = table[k[b] - table_start, j]
+                transmit_row(message, history[b], head[b : b + 1], received[b], age[b], got[b], delay)
+                window = table[k[b] - table_start : k[b] - table_start + horizon + 1]
+                reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius,
+                                         bounds, undefined_codes, crash_penalty, range_noise[b], bearing_noise[b],
+                                         received[b], age[b], include_position, message_start,
+                                         terminate_on_disconnect, u[b], u_hover, u_scale, v_max, weights,
+                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], chi_LF, chi_FL,
+                                         dist, d_L, beta_L, d_F, beta_F)
+
+    return _step_rows
+
+
+_observe_serial = _compile(_observe_source, False)
+_observe_parallel = _compile(_observe_source, True)
+_step_serial = _compile(_step_source, False)
+_step_parallel = _compile(_step_source, True)
+
+
+_threads_prepared = False
+
+
+def _prepare_threads() -> None:
+    """Before the first parallel kernel: OpenMP threads that wait passively (unless the user set OMP_WAIT_POLICY).
+
+    numba's default ``omp`` layer spin-waits at the end of each parallel loop. On a shared machine with more busy
+    processes than cores a spinning or descheduled thread turns a 2 ms step into 10 ms (measured here: the
+    parallel step of 256 formations took 11 ms against 0.8 ms serial); waiting passively it takes 0.5 ms. The
+    variable is read when numba loads its OpenMP runtime, on the first parallel call, and changes no result.
+    """
+    global _threads_prepared
+    if not _threads_prepared:
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+        _threads_prepared = True
+
+
+def _n_chunks(n_formations: int, parallel: bool) -> int:
+    """Chunks of formations per kernel call: one when serial, a few per thread when parallel."""
+    return min(n_formations, 8 * numba.get_num_threads()) if parallel else 1
