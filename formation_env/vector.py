@@ -26,9 +26,9 @@ A formation whose episode ends in a step is reset inside that same step: the ret
 that formation are the first of its next episode, while ``rewards``, ``terminated`` and ``truncated`` belong to the
 step that ended it. Then (only in steps where some formation ended) ``infos`` also holds
 
-* ``final_obs``: ``{"leader": (E, n_L), "followers": (E, M, n_F)}``, the observations the step reached before any
-  reset (rows of formations that did not end equal ``obs``);
-* ``final_info``: the infos dict (same keys) before the reset;
+* ``final_obs``: ``{"leader": (E, n_L), "followers": (E, M, n_F)}``, the observations the step reached, in the rows
+  of the formations that ended (the other rows are zero);
+* ``final_info``: the infos dict (same keys) of the step, in the same rows;
 * ``_final_obs``, ``_final_info``: bool (E,), which formations ended (Gymnasium's mask convention).
 
 ``metadata["autoreset_mode"]`` says so (``gymnasium.vector.AutoresetMode.SAME_STEP``). An autoreset does not
@@ -168,8 +168,8 @@ class FormationVectorEnv:
         done = terminated | truncated
         if done.any():
             ended = np.flatnonzero(done)
-            final_obs = {"leader": obs["leader"].copy(), "followers": obs["followers"].copy()}
-            final_info = {key: value.copy() for key, value in infos.items()}
+            final_obs = {key: _rows_of(value, ended) for key, value in obs.items()}
+            final_info = {key: _rows_of(value, ended) for key, value in infos.items()}
             world.reset_formations(ended, fresh_outputs=False)  # writes the new episodes' rows into obs, infos
             clipped[ended] = False
             infos.update(final_obs=final_obs, final_info=final_info, _final_obs=done.copy(), _final_info=done.copy())
@@ -288,6 +288,13 @@ class FollowerVectorEnv(gymnasium.vector.VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         self.venv.close()
+
+
+def _rows_of(array: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Zeros shaped like ``array`` holding its ``rows`` (the final observations / infos of the ended formations)."""
+    out = np.zeros_like(array)
+    out[rows] = array[rows]
+    return out
 
 
 def _hover_leader(obs: np.ndarray) -> np.ndarray:

@@ -97,6 +97,13 @@ def test_final_obs_only_in_steps_that_end_a_formation():
     assert truncated.all() and not terminated.any() and infos["_final_obs"].all()
     assert not np.array_equal(infos["final_obs"]["leader"], obs["leader"])  # obs is the next episode's first
     assert np.array_equal(venv.elapsed_steps, [0, 0])
+    *_, infos = venv.step(hover)
+    venv.world.states[1, 1, 10] = np.nan  # formation 1 only ends (non-finite) in the next step
+    _, rewards, terminated, _, infos = venv.step(hover)
+    assert terminated.tolist() == [False, True] and infos["_final_obs"].tolist() == [False, True]
+    assert np.all(infos["final_obs"]["followers"][0] == 0) and np.any(infos["final_obs"]["followers"][1] != 0)
+    assert infos["final_info"]["termination_reason"].tolist() == [0, 3] and infos["termination_reason"][1] == 0
+    assert rewards["leader"][1] == -1000.0  # the crash penalty
 
 
 def test_seeds_constructor_reset_and_list():
