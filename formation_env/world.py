@@ -104,6 +104,7 @@ class FormationWorld:
         self._zero_range = np.zeros((b, 2, m))  # noise-free measurement noise (leader's, followers')
         self._zero_bearing = np.zeros((b, 2, m, 3))
         self._no_loss = np.ones((b, 0), dtype=np.bool_)
+        self._all_rows = np.arange(b)
         self._new_outputs()
 
     def known_bounds(self) -> tuple[tuple[str, float, float], ...]:
@@ -193,8 +194,9 @@ class FormationWorld:
         """Advance every formation one control step with validated, clipped actions (B, M + 1, 4) in [-1, 1]."""
         if actions.shape != self._u.shape:
             raise ValueError(f"actions must have shape {self._u.shape}, got {actions.shape}")
-        rows = np.arange(self.n_formations)
-        self._cover_reference(int(self.k.min()) + 1, int(self.k.max()) + 1 + self.scenario.horizon)
+        rows = self._all_rows
+        if len(self._table) < self._reference.n_steps:  # a chunked table (very long episodes)
+            self._cover_reference(int(self.k.min()) + 1, int(self.k.max()) + 1 + self.scenario.horizon)
         got = self._draw_deliveries(rows)
         range_noise, bearing_noise = self._draw_noise(rows)
         self._new_outputs(np.empty)  # the step writes every entry
