@@ -161,12 +161,14 @@ class FormationVectorEnv:
         world = self.world
         world.step(rows)
         obs = self._observations()
-        rewards = {"leader": -world.metrics[:, 0, 0], "followers": -world.metrics[:, 0, 1:]}
+        reward = np.negative(world.metrics[:, 0])  # minus the stage cost, (E, M + 1)
+        rewards = {"leader": reward[:, 0], "followers": reward[:, 1:]}
         terminated = world.reason != 0
-        truncated = ~terminated & (world.k >= self.max_cycles)
+        truncated = world.k >= self.max_cycles
         infos = self._infos(clipped)
-        done = terminated | truncated
-        if done.any():
+        if truncated.any() or terminated.any():
+            truncated &= ~terminated
+            done = terminated | truncated
             ended = np.flatnonzero(done)
             final_obs = {key: _rows_of(value, ended) for key, value in obs.items()}
             final_info = {key: _rows_of(value, ended) for key, value in infos.items()}
@@ -196,7 +198,7 @@ class FormationVectorEnv:
     def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """(E, M + 1, 4) float64 rows clipped into the box and the clipped flags (E, M + 1); raises ValueError."""
         e, m = self.num_envs, self.n_followers
-        if not isinstance(actions, dict) or set(actions) != {"leader", "followers"}:
+        if not isinstance(actions, dict) or len(actions) != 2 or "leader" not in actions or "followers" not in actions:
             keys = sorted(actions) if isinstance(actions, dict) else type(actions).__name__
             raise ValueError(f"actions must be a dict with exactly the keys 'leader' and 'followers', got {keys}")
         rows = np.empty((e, m + 1, act.ACTION_DIM))
