@@ -42,6 +42,7 @@ import formation_env
 from baselines.rollout import FORMATION_THRESHOLD  # success threshold on every follower's error (5 cm)
 from formation_env.dynamics import QUAT, VEL, rotation_matrix
 from formation_env.scenarios import make_scenario
+from formation_env.termination import termination_name
 
 OK_STATUSES = ("ok",)
 """``last_stats["status"]`` values counted as a good step (``solver.OcpSolver``: a plan that passed its check)."""
@@ -365,7 +366,7 @@ def _fly(env, policies: dict, states0: np.ndarray, steps_max: int, early_stop: E
         errors.append([infos[a]["formation_error"] for a in agents[1:]])
         tilts.append(tilt_deg(base.true_states()))
         good.append(step_good)
-        reason = infos[agents[0]]["termination_reason"]
+        reason = termination_name(infos[agents[0]]["termination_reason"])  # "" while flying
         if reason or not base.agents:
             break
         if early_stop is not None and k * delta >= early_stop.min_time and k >= hold_steps:
