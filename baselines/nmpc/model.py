@@ -149,18 +149,6 @@ class InputLimits:
         return np.array([t, min(max(u[1], -b), b), min(max(u[2], -b), b),
                          min(max(u[3], -self.tau_z_max), self.tau_z_max)])
 
-    def project_plan(self, U: np.ndarray) -> np.ndarray:
-        """``project`` applied to every stage of a plan (N * 4 inputs, stage-major), vectorised (eq. 4)."""
-        plan = np.asarray(U, dtype=np.float64).reshape(-1, INPUT_DIM)
-        thrust = np.clip(plan[:, 0], 0.0, self.thrust_max)
-        bound = thrust * self.lever
-        out = np.empty_like(plan)
-        out[:, 0] = thrust
-        out[:, 1] = np.clip(plan[:, 1], -bound, bound)
-        out[:, 2] = np.clip(plan[:, 2], -bound, bound)
-        out[:, 3] = np.clip(plan[:, 3], -self.tau_z_max, self.tau_z_max)
-        return out.reshape(-1)
-
 
 def step_function(params, dt: float, substeps: int = RK4_SUBSTEPS) -> ca.Function:
     """CasADi Function ``f(xi, u) -> xi_next`` of eq. 2 for ``params`` (the pin test compares it to the env)."""
