@@ -1,4 +1,5 @@
-"""The ``formation-env`` command line (click): ``demo``, ``paper``, ``bench env|nmpc``, ``train``, ``evaluate``.
+"""The ``formation-env`` command line (click): ``demo``, ``paper``, ``bench env|nmpc``, ``train``, ``evaluate``
+(and ``evaluate --suite robustness``).
 
 Subcommands that need optional extras import them when they run, so ``formation-env --help`` stays fast and
 works with the core install.
@@ -7,11 +8,13 @@ works with the core install.
 from __future__ import annotations
 
 import importlib
+import shlex
 import sys
 from pathlib import Path
 
 import click
 
+from baselines import controllers
 from baselines.cli_options import check_scenario
 
 
@@ -52,7 +55,6 @@ def _unavailable(name: str, exc: ImportError) -> click.Command:
     cls=LazyGroup,
     lazy_commands={
         "train": "baselines.ppo.commands:train_command",
-        "evaluate": "baselines.ppo.commands:evaluate_command",
         "paper": "baselines.paper:paper_command",
     },
 )
@@ -181,6 +183,88 @@ def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solver
     if report.interrupted:
         click.echo("sweep interrupted: the results above are partial", err=True)
         raise click.exceptions.Exit(130)
+
+
+@main.command("evaluate")
+@click.option("--controllers", default=None,
+              help="Comma-separated follower controllers of the registry (baselines.controllers): "
+                   f"{controllers.valid_names()} (ppo: the shipped policy; ppo:PATH: a policy zip or a run folder). "
+                   "Default: nmpc,ppo,pd; with --suite: nmpc,ppo,ppo-robust,pd (those that cannot be built here, "
+                   "e.g. a robust policy not trained yet, skipped with a warning).")
+@click.option("--suite", default=None, metavar="NAME",
+              help="Run a suite of named conditions instead of one evaluation: 'robustness' (every controller under "
+                   "noise, loss, delay, mass, wind, faults, random starts and paths; suite.md / suite.csv / heat map).")
+@click.option("--conditions", default=None,
+              help="--suite: comma-separated condition names (default: all of the suite).")
+@click.option("--quick", is_flag=True,
+              help="--suite: the quick size (3 episodes of 400 steps unless --episodes / --max-cycles say otherwise).")
+@click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
+@click.option("--episodes", type=click.IntRange(min=1), default=None,
+              help="Episodes per controller (and condition); default 20 (--suite --quick: 3).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Episodes use seeds seed .. seed+episodes-1.")
+@click.option("--out", "out", default=None, type=click.Path(file_okay=False),
+              help="Output folder (default: evaluation; with --suite: suite).")
+@click.option("--max-cycles", type=click.IntRange(min=1), default=None,
+              help="Episode length (default: the scenario's; --suite --quick: 400).")
+@click.option("--leaders", default=None,
+              help=f"Comma-separated leaders ({', '.join(controllers.leader_names())}); default: nmpc,pd when the "
+                   "NMPC is available, else pd; with --suite: nmpc.")
+@click.option("--no-plots", is_flag=True, help="Write the tables only.")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+def evaluate_command(controllers, suite, conditions, quick, scenario, episodes, seed, out, max_cycles, leaders,
+                     no_plots, progress):
+    """Fly every controller on the same seeds; write table.md / table.csv / episodes.csv and plots to --out.
+
+    With --suite robustness: every controller under every condition of the suite (same seeds), suite.md /
+    suite.csv / suite_episodes.csv / suite_heatmap.png in --out.
+    """
+    if suite is None:
+        given = [name for name, value in (("--conditions", conditions), ("--quick", quick)) if value]
+        if given:
+            raise click.UsageError(f"{' and '.join(given)} can only be used with --suite")
+        _evaluate(controllers or "nmpc,ppo,pd", scenario, episodes or 20, seed, out or "evaluation", max_cycles,
+                  leaders, no_plots, progress)
+    else:
+        _suite(suite, controllers, conditions, quick, scenario, episodes, seed, out or "suite", max_cycles,
+               leaders, no_plots, progress)
+
+
+def _evaluate(controllers: str, scenario: str, episodes: int, seed: int, out: str, max_cycles: int | None,
+              leaders: str | None, no_plots: bool, progress: bool) -> None:
+    from baselines.evaluate import evaluate
+
+    try:
+        result = evaluate(controllers, scenario=scenario, episodes=episodes, seed=seed, out=out,
+                          max_cycles=max_cycles, leaders=leaders, plots=not no_plots, progress=progress,
+                          log=click.echo)
+    except (ValueError, RuntimeError, OSError) as exc:  # OSError: --out not writable (FileNotFoundError too)
+        raise click.ClickException(str(exc)) from exc
+    click.echo(result.files["table_md"].read_text())
+    for name, path in result.files.items():
+        click.echo(f"{name}: {path}")
+
+
+def _suite(suite: str, controllers: str | None, conditions: str | None, quick: bool, scenario: str,
+           episodes: int | None, seed: int, out: str, max_cycles: int | None, leaders: str | None, no_plots: bool,
+           progress: bool) -> None:
+    from baselines.suite import DEFAULT_LEADERS, run_suite, suite_conditions
+
+    try:
+        suite_conditions(suite)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--suite") from exc
+    command = "formation-env " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] \
+        else None
+    try:
+        result = run_suite(suite, controllers=controllers, conditions=conditions, scenario=scenario,
+                           episodes=episodes, seed=seed, max_cycles=max_cycles, leaders=leaders or DEFAULT_LEADERS,
+                           quick=quick, out=out, plots=not no_plots, progress=progress,
+                           log=lambda m: click.echo(m, err=True), command=command)
+    except (ValueError, RuntimeError, OSError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(result.files["suite_md"].read_text())
+    for name, path in result.files.items():
+        click.echo(f"{name}: {path}")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,4 +1,5 @@
-"""Click commands ``train`` and ``evaluate`` (registered on the ``formation-env`` group by ``baselines.cli``)."""
+"""Click command ``train`` (registered on the ``formation-env`` group by ``baselines.cli``); ``evaluate_command`` is
+re-exported from ``baselines.cli``, where it lives (it needs stable-baselines3 only for PPO controllers)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from dataclasses import fields
 
 import click
 
-from baselines import controllers
+from baselines.cli import evaluate_command  # noqa: F401  (re-exported: it used to live here)
 from baselines.cli_options import check_scenario
 from baselines.ppo.train import TrainConfig
 
@@ -68,33 +69,3 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
     except KeyboardInterrupt:
         sys.exit(130)
     click.echo(f"policy: {path}")
-
-
-@click.command("evaluate")
-@click.option("--controllers", default="nmpc,ppo,pd", show_default=True,
-              help="Comma-separated follower controllers of the registry (baselines.controllers): "
-                   f"{controllers.valid_names()} (ppo: the shipped policy; ppo:PATH: a policy zip or a run folder).")
-@click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
-@click.option("--episodes", type=click.IntRange(min=1), default=20, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True, help="Episodes use seeds seed .. seed+episodes-1.")
-@click.option("--out", "out", default="evaluation", show_default=True, type=click.Path(file_okay=False))
-@click.option("--max-cycles", type=click.IntRange(min=1), default=None,
-              help="Episode length (default: the scenario's).")
-@click.option("--leaders", default=None,
-              help=f"Comma-separated leaders ({', '.join(controllers.leader_names())}); default: nmpc,pd when the "
-                   "NMPC is available, else pd.")
-@click.option("--no-plots", is_flag=True, help="Write the tables only.")
-@click.option("--progress/--no-progress", default=True, show_default=True)
-def evaluate_command(controllers, scenario, episodes, seed, out, max_cycles, leaders, no_plots, progress):
-    """Fly every controller on the same seeds; write table.md / table.csv / episodes.csv and plots to --out."""
-    from baselines.evaluate import evaluate
-
-    try:
-        result = evaluate(controllers, scenario=scenario, episodes=episodes, seed=seed, out=out,
-                          max_cycles=max_cycles, leaders=leaders, plots=not no_plots, progress=progress,
-                          log=click.echo)
-    except (ValueError, RuntimeError, OSError) as exc:  # OSError: --out not writable (FileNotFoundError too)
-        raise click.ClickException(str(exc)) from exc
-    click.echo(result.files["table_md"].read_text())
-    for name, path in result.files.items():
-        click.echo(f"{name}: {path}")
