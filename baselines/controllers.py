@@ -24,6 +24,10 @@ Built-in entries:
 * ``ppo-robust``: the shipped robust PPO follower policy (``baselines/ppo/shipped/paper2_follower_ppo_robust.zip``,
   trained by ``formation-env train --recipe robust``).
 
+Built-in entries are registered at the end of this module, each with a factory that imports its package only when
+called (``formation-env --help`` and the env-only install stay light); a controller whose code lives in another
+package (e.g. ``baselines/rllib``) is added the same way: one ``register(...)`` line here whose factory imports it.
+
 Example, a new follower controller in one entry (usable by ``formation-env evaluate`` and the suite at once)::
 
     from baselines.controllers import register

@@ -311,10 +311,11 @@ def run_suite(
 def _log_row(log: Callable[[str], None], row: dict, bar: Any) -> None:
     text = (f"{row['condition']:>12s} | {row['controller']:>12s} | leader {row['leader']:4s} | reached "
             f"{row['reached_pct']:5.1f} % | final RMS {row['final_rms_cm']:6.2f} cm | crashes {row['crashes']}")
-    if bar is not None:
-        bar.write(text)
-    else:
+    if bar is None:
         log(text)
+    else:
+        with bar.external_write_mode():  # the line above the bar, not through it
+            log(text)
 
 
 def _command(suite: str, controllers: Any, conditions: Any, scenario: str, episodes: int, seed: int,

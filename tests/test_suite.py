@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import re
 
 import numpy as np
 import pytest
@@ -134,16 +136,21 @@ def test_one_progress_bar_over_every_step_of_the_suite(monkeypatch):
         def update(self, n=1):
             self.n += n
 
-        def write(self, text):
-            pass
+        @contextlib.contextmanager
+        def external_write_mode(self):
+            yield
 
         def close(self):
             pass
 
     monkeypatch.setattr(tqdm, "tqdm", Recorder)
+    lines: list[str] = []
     su.run_suite(controllers="pd,hover", conditions="nominal,delay,noise", episodes=2, max_cycles=15, leaders="pd",
-                 out=None, progress=True, log=None)
+                 out=None, progress=True, log=lines.append)
     assert len(bars) == 1 and bars[0].total == 3 * 2 * 2 * 15 and bars[0].n == bars[0].total
+    assert len(lines) == 3 * 2  # one line per condition and controller, written beside the bar
+    assert re.fullmatch(r" *nominal \| +pd \| leader pd +\| reached +[\d.]+ % \| final RMS +[\d.]+ cm \| crashes 0",
+                        lines[0]), lines[0]
 
 
 def test_cli_suite_entry(tmp_path):
