@@ -161,6 +161,8 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
     for j, agent in enumerate(followers, start=1):
         u = base.action_to_input(agent, traj.actions[:, j].astype(np.float64))
         effort.append(np.sum(input_error(u, base.agent_params(agent)) ** 2, axis=-1))
+    team = traj.team()  # followers in the team (a failed follower is left out from its failure on)
+    speed = np.where(team, traj.speed[:, 1:], np.nan)
     return EpisodeMetrics(
         seed=seed,
         steps=steps,
@@ -169,13 +171,13 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         reached=bool(np.isfinite(ttf)) and not crashed,
         time_to_formation=float(ttf),
         final_rms=float("nan") if crashed else traj.final_rms_error(final_seconds),
-        mean_error=float(np.mean(traj.formation_error)),
-        connected=float(np.mean(traj.connected.all(axis=1))),
-        speed_violations=float(np.mean(traj.speed[1:, 1:] > v_max)),
-        peak_speed=float(np.max(traj.speed[:, 1:])),
-        peak_speed_time=float(traj.t[np.argmax(np.max(traj.speed[:, 1:], axis=1))]),
-        effort=float(np.mean(effort)),
-        follower_compute_ms=float(np.mean(traj.compute_time[:, 1:]) * 1e3),
+        mean_error=float(np.mean(traj.formation_error[team])),
+        connected=float(np.mean((traj.connected | ~team).all(axis=1))),
+        speed_violations=float(np.sum((speed[1:] > v_max) & team[1:]) / max(1, np.sum(team[1:]))),
+        peak_speed=float(np.nanmax(speed)),
+        peak_speed_time=float(traj.t[np.nanargmax(np.nanmax(speed, axis=1))]),
+        effort=float(np.mean(np.asarray(effort).T[team[1:]])),
+        follower_compute_ms=float(np.nanmean(traj.compute_time[:, 1:]) * 1e3),
         leader_compute_ms=float(np.mean(traj.compute_time[:, 0]) * 1e3),
     )
 

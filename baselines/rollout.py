@@ -35,6 +35,9 @@ class Trajectory:
         compute_time: wall time of each agent's policy call (K, M + 1) [s].
         actions: (K, M + 1, 4) normalised actions.
         termination_reason: "" when the episode ran to its time limit.
+        active: follower in the team (K + 1, M): False from the step in which it failed (env option
+            ``failure_follower``); its entries above are then NaN (errors, speed), False (connected) or 0 (rewards,
+            actions), and the figures below leave it out.
     """
 
     agents: list[str]
@@ -52,10 +55,15 @@ class Trajectory:
     actions: np.ndarray
     termination_reason: str = ""
     stats: dict[str, list[dict]] = field(default_factory=dict)
+    active: np.ndarray | None = None
+
+    def team(self) -> np.ndarray:
+        """``active``, or all True when the recording has none (K + 1, M)."""
+        return np.ones(self.formation_error.shape, dtype=bool) if self.active is None else self.active
 
     def time_to_formation(self, threshold: float = FORMATION_THRESHOLD) -> float:
-        """First time [s] from which every follower stays within ``threshold`` to the end; inf if never."""
-        inside = (self.formation_error < threshold).all(axis=1)
+        """First time [s] from which every follower in the team stays within ``threshold`` to the end; inf if never."""
+        inside = ((self.formation_error < threshold) | ~self.team()).all(axis=1)
         if not inside[-1]:
             return float("inf")
         outside = np.flatnonzero(~inside)
@@ -65,7 +73,8 @@ class Trajectory:
     def final_rms_error(self, last_seconds: float = 10.0) -> float:
         """RMS formation error over followers and the last ``last_seconds`` of the episode [m]."""
         keep = self.t >= self.t[-1] - last_seconds
-        return float(np.sqrt(np.mean(self.formation_error[keep] ** 2)))
+        errors = self.formation_error[keep][self.team()[keep]]
+        return float(np.sqrt(np.mean(errors ** 2))) if errors.size else float("nan")
 
     @property
     def closed_loop_cost(self) -> float:
@@ -99,15 +108,22 @@ def run_episode(
     beta_hat = chi_hat / np.linalg.norm(chi_hat, axis=1, keepdims=True)
     layouts = {a: base.observation_layout(a) for a in agents[1:]}
     rec: dict[str, list] = {k: [] for k in ("t", "pos", "form", "bear", "lead", "vel", "speed", "conn", "rew",
-                                             "ct", "act")}
+                                             "ct", "act", "active")}
     stats: dict[str, list[dict]] = {a: [] for a in agents}
+    nan_info = {"formation_error": np.nan, "velocity_error": np.nan, "speed": np.nan, "connected": False}
+    in_team = dict.fromkeys(agents, True)
 
     def record(obs, infos) -> None:
+        for a in agents[1:]:  # a failed follower leaves the team (and then the dicts)
+            in_team[a] = in_team[a] and a in infos and infos[a]["termination_reason"] != "failed"
+        infos = {a: (infos[a] if in_team[a] else nan_info) for a in agents}
+        rec["active"].append([in_team[a] for a in agents[1:]])
         positions = base.positions()
         rec["t"].append(base.time)
         rec["pos"].append(positions)
         rec["form"].append([infos[a]["formation_error"] for a in agents[1:]])
-        beta = np.array([layouts[a].get(obs[a], "beta_FL") for a in agents[1:]], dtype=np.float64)
+        beta = np.array([layouts[a].get(obs[a], "beta_FL") if in_team[a] else np.full(3, np.nan)
+                         for a in agents[1:]], dtype=np.float64)
         rec["bear"].append(np.linalg.norm(beta_hat - beta, axis=1))
         states = base.true_states()
         rot_L = rotation_matrix(states[0, 6:10])
@@ -120,9 +136,13 @@ def run_episode(
 
     record(obs, infos)
     reason = ""
+    hover = np.zeros(4, dtype=np.float32)
     while base.agents:
         actions, times = {}, []
         for agent in agents:
+            if agent not in base.agents:  # failed: no policy call, no action
+                times.append(np.nan)
+                continue
             start = time.perf_counter()
             actions[agent] = policies[agent](obs[agent])
             times.append(time.perf_counter() - start)
@@ -130,9 +150,9 @@ def run_episode(
             if last:
                 stats[agent].append(dict(last))
         obs, rewards, terms, truncs, infos = env.step(actions)
-        rec["rew"].append([rewards[a] for a in agents])
+        rec["rew"].append([rewards.get(a, 0.0) for a in agents])
         rec["ct"].append(times)
-        rec["act"].append([actions[a] for a in agents])
+        rec["act"].append([actions.get(a, hover) for a in agents])
         record(obs, infos)
         reason = termination_name(infos[agents[0]]["termination_reason"])
         if progress is not None:
@@ -154,4 +174,5 @@ def run_episode(
         actions=np.array(rec["act"], dtype=np.float32).reshape(-1, len(agents), 4),
         termination_reason=reason,
         stats=stats,
+        active=np.array(rec["active"], dtype=bool),
     )

@@ -20,7 +20,8 @@ from formation_env.config import EnvConfig
 from formation_env.dynamics import QuadrotorParams
 from formation_env.env import PRIVILEGED_INFOS, FormationParallelEnv
 from formation_env.formations import grid_offsets, grid_scenario, ring_offsets, ring_scenario
-from formation_env.initial_states import hover_states
+from formation_env.initial_states import RandomStart, hover_states
+from formation_env.paths import RandomSmoothPath, TurnsPath
 from formation_env.rewards import CostWeights
 from formation_env.scenarios import (
     ConstantVelocity,
@@ -67,6 +68,9 @@ def follower_vector_env(scenario: str | Scenario = "paper-2", num_envs: int = 1,
 
 
 __all__ = [
+    "RandomStart",
+    "RandomSmoothPath",
+    "TurnsPath",
     "PRIVILEGED_INFOS", "ConstantVelocity", "CostWeights", "DisplacedStart", "EnvConfig", "FormationParallelEnv",
     "QuadrotorParams", "Scenario", "SinusoidalVelocity", "action_to_input", "custom_scenario", "env", "hover_states",
     "input_to_action", "make_scenario", "parallel_env", "raw_env", "scenario_names", "TERMINATION_REASONS",

@@ -7,6 +7,9 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from formation_env.communication import CommConfig
+from formation_env.disturbances import Disturbances
+from formation_env.initial_states import RandomStart
+from formation_env.paths import PATH_NAMES
 from formation_env.rewards import CostWeights
 from formation_env.sensing import SensingNoise
 from formation_env.validation import check_bool
@@ -30,6 +33,27 @@ class EnvConfig:
         message_delay: broadcast transport delay [control steps], 0 = off.
         terminate_on_disconnect: end the episode when a follower leaves the leader's sensing radius.
         cost_weights: reward weights (shared with the NMPC baselines).
+
+    Robustness conditions (all off by default; the controllers keep the nominal model, ``formation_env.disturbances``):
+
+    Attributes:
+        mass_scale: true mass of every quad = ``mass_scale`` x nominal (1 = nominal).
+        airframe_spread: s in [0, 0.5]: per episode and quad, mass, each inertia entry, the thrust gain and the torque
+            gain are multiplied by independent draws from U[1 - s, 1 + s] (0 = off).
+        wind_force: constant inertial force on every quad [N] (3 numbers).
+        wind_gust_std: stationary standard deviation of an Ornstein-Uhlenbeck gust force, per quad and axis [N].
+        wind_gust_tau: correlation time of the gusts [s].
+        motor_lag: time constant of a first-order lag between the commanded and the applied input [s] (0 = off).
+        thrust_loss: fraction in [0, 1) of thrust (and torque) that follower ``thrust_loss_follower`` loses from
+            ``thrust_loss_time`` [s] on.
+        failure_follower: 0 = none; i = follower_i's motors stop at ``failure_time`` [s]: it falls, leaves
+            ``env.agents`` (terminated, ``termination_reason`` "failed") and the team goes on without it.
+        ground: a ground plane at z = 0: a team quad that reaches it has crashed (termination reason "ground").
+        random_start: ``True`` or a ``RandomStart``: random yaw, tilt, velocity and displacement within r at every
+            reset (instead of the scenario's start).
+        reference_path: the leader's reference velocity: ``"scenario"`` (the scenario's, eq. 19 by default),
+            ``"random"`` (a random smooth velocity within v_max per episode) or ``"turns"`` (constant speed with
+            random turns), see ``formation_env.paths``.
     """
 
     include_position: bool = False
@@ -40,10 +64,31 @@ class EnvConfig:
     message_delay: int = 0
     terminate_on_disconnect: bool = False
     cost_weights: CostWeights = field(default_factory=CostWeights)
+    mass_scale: float = 1.0
+    airframe_spread: float = 0.0
+    wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wind_gust_std: float = 0.0
+    wind_gust_tau: float = 2.0
+    motor_lag: float = 0.0
+    thrust_loss: float = 0.0
+    thrust_loss_follower: int = 1
+    thrust_loss_time: float = 10.0
+    failure_follower: int = 0
+    failure_time: float = 10.0
+    ground: bool = False
+    random_start: bool | RandomStart = False
+    reference_path: str = "scenario"
 
     def __post_init__(self) -> None:
-        for name in ("include_position", "broadcast_position", "terminate_on_disconnect"):
+        for name in ("include_position", "broadcast_position", "terminate_on_disconnect", "ground"):
             check_bool(f"option {name}", getattr(self, name))
+        if not isinstance(self.random_start, RandomStart):
+            check_bool("option random_start", self.random_start)
+        if self.reference_path not in PATH_NAMES:
+            raise ValueError(f"option reference_path must be one of {list(PATH_NAMES)}, got {self.reference_path!r}")
+        disturbances = Disturbances.from_options(self)  # validates the condition options
+        for name in Disturbances.option_names():
+            object.__setattr__(self, name, getattr(disturbances, name))
         if not isinstance(self.cost_weights, CostWeights):
             raise TypeError(f"option cost_weights must be a CostWeights, got {type(self.cost_weights).__name__}")
         # validate the parts early, with their own messages, and keep the checked values (2.0 -> 2)
@@ -56,6 +101,18 @@ class EnvConfig:
     @property
     def sensing_noise(self) -> SensingNoise:
         return SensingNoise(self.range_noise_std, self.bearing_noise_std)
+
+    @property
+    def disturbances(self) -> Disturbances:
+        """The model-mismatch, wind and fault options (``formation_env.disturbances``)."""
+        return Disturbances.from_options(self)
+
+    @property
+    def start_sampler(self) -> RandomStart | None:
+        """The ``RandomStart`` of ``random_start`` (None: the scenario's own start)."""
+        if isinstance(self.random_start, RandomStart):
+            return self.random_start
+        return RandomStart() if self.random_start else None
 
     @property
     def comm(self) -> CommConfig:

@@ -158,8 +158,22 @@ def _derivative_batch(xi: np.ndarray, u: np.ndarray, p: np.ndarray, out: np.ndar
 
 
 @numba.njit(cache=True, fastmath=False)
-def _step_batch(xi: np.ndarray, u: np.ndarray, p: np.ndarray, dt: float, substeps: int, out: np.ndarray) -> None:
-    """ZOH over ``dt`` (eq. 2) with ``substeps`` RK4 substeps per row, then quaternion renormalisation."""
+def _forced_derivative_row(y: np.ndarray, u: np.ndarray, p: np.ndarray, force: np.ndarray, row: int, forced: bool,
+                           out: np.ndarray) -> None:
+    """Eq. 1 for one agent plus, when ``forced``, the external inertial force ``force[row]`` [N] on the translational
+    dynamics (v' += F / m; wind, ``formation_env.disturbances``)."""
+    _derivative_row(y, u, p, out)
+    if forced:
+        for j in range(3):
+            out[3 + j] += force[row, j] / p[0]
+
+
+@numba.njit(cache=True, fastmath=False)
+def _step_batch_forced(xi: np.ndarray, u: np.ndarray, p: np.ndarray, force: np.ndarray, dt: float, substeps: int,
+                       out: np.ndarray) -> None:
+    """ZOH over ``dt`` (eq. 2) with ``substeps`` RK4 substeps per row, then quaternion renormalisation; ``force``
+    (n, 3) [N] is an external inertial force per row held over ``dt``, or (0, 3) for none."""
+    forced = force.shape[0] > 0
     h = dt / substeps
     k1 = np.empty(STATE_DIM)
     k2 = np.empty(STATE_DIM)
@@ -171,16 +185,16 @@ def _step_batch(xi: np.ndarray, u: np.ndarray, p: np.ndarray, dt: float, substep
         for j in range(STATE_DIM):
             y[j] = xi[i, j]
         for _ in range(substeps):
-            _derivative_row(y, u[i], p[i], k1)
+            _forced_derivative_row(y, u[i], p[i], force, i, forced, k1)
             for j in range(STATE_DIM):
                 tmp[j] = y[j] + 0.5 * h * k1[j]
-            _derivative_row(tmp, u[i], p[i], k2)
+            _forced_derivative_row(tmp, u[i], p[i], force, i, forced, k2)
             for j in range(STATE_DIM):
                 tmp[j] = y[j] + 0.5 * h * k2[j]
-            _derivative_row(tmp, u[i], p[i], k3)
+            _forced_derivative_row(tmp, u[i], p[i], force, i, forced, k3)
             for j in range(STATE_DIM):
                 tmp[j] = y[j] + h * k3[j]
-            _derivative_row(tmp, u[i], p[i], k4)
+            _forced_derivative_row(tmp, u[i], p[i], force, i, forced, k4)
             for j in range(STATE_DIM):
                 y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         norm = np.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
@@ -188,6 +202,12 @@ def _step_batch(xi: np.ndarray, u: np.ndarray, p: np.ndarray, dt: float, substep
             y[j] /= norm
         for j in range(STATE_DIM):
             out[i, j] = y[j]
+
+
+@numba.njit(cache=True, fastmath=False)
+def _step_batch(xi: np.ndarray, u: np.ndarray, p: np.ndarray, dt: float, substeps: int, out: np.ndarray) -> None:
+    """ZOH over ``dt`` (eq. 2) with ``substeps`` RK4 substeps per row, then quaternion renormalisation."""
+    _step_batch_forced(xi, u, p, np.zeros((0, 3)), dt, substeps, out)
 
 
 @numba.njit(cache=True, fastmath=False)

@@ -8,7 +8,9 @@ its neighbours inside the radius r (eqs. 5-6). Followers must hold their offsets
 
 ## Agents
 ``leader``, ``follower_1`` ... ``follower_M``. The team ends together: ``agents`` equals ``possible_agents``
-until the episode ends, then is empty.
+until the episode ends, then is empty. One exception, the option ``failure_follower``: at ``failure_time`` that
+follower's motors stop; in that step it is terminated (its ``termination_reason`` is "failed") and it leaves
+``agents``, while the team goes on without it (out of the leader's sensing, cost and the termination checks).
 
 ## Action space
 ``Box(-1, 1, (4,), float32)`` per agent: normalised [thrust, tau_x, tau_y, tau_z], mapped into U of eq. 4
@@ -60,7 +62,7 @@ from formation_env import dynamics
 from formation_env.config import EnvConfig
 from formation_env.observations import ObservationLayout
 from formation_env.scenarios import Scenario, make_scenario
-from formation_env.termination import STATE_BOUNDS, TERMINATION_CODES
+from formation_env.termination import FAILED_CODE, STATE_BOUNDS, TERMINATION_CODES
 from formation_env.validation import check_int
 from formation_env.world import FormationWorld
 
@@ -178,7 +180,7 @@ class FormationParallelEnv(ParallelEnv):
         if seed is not None or self._rng is None:
             self._world.seed(0, seed)
         if states is None:
-            states = self.scenario.sample_initial_states(self._rng)
+            states = self._world.sample_start(self._rng)
         self._world.reset_formations([0], states[None])
         self._has_reset = True
         self.agents = self.possible_agents[:]
@@ -194,21 +196,35 @@ class FormationParallelEnv(ParallelEnv):
             if self._rng is None:
                 raise RuntimeError("step() called before reset(); call env.reset() first")
             raise RuntimeError("step() called after the episode ended (agents is empty); call env.reset()")
+        live = self.agents
         action_rows, clipped = self._validated_actions(actions)
+        if len(live) < len(self.possible_agents):  # a failed follower: its row is ignored (its motors are off)
+            index = [self.possible_agents.index(a) for a in live]
+            full = np.zeros((len(self.possible_agents), act.ACTION_DIM))
+            full_clipped = np.zeros(len(self.possible_agents), dtype=bool)
+            full[index], full_clipped[index] = action_rows, clipped
+            action_rows, clipped = full, full_clipped
         self._world.step(action_rows[None])  # eqs. 4, 2, 8, 5-6, 12/17, in the world's compiled step
-        observations, rewards, infos, reason = self._outputs(clipped)
+        observations, rewards, infos, reason = self._outputs(clipped, live)
         terminated = bool(reason)
         truncated = (not terminated) and self._k >= self.max_cycles
-        terminations = dict.fromkeys(self.agents, terminated)
-        truncations = dict.fromkeys(self.agents, truncated)
+        terminations = dict.fromkeys(live, terminated)
+        truncations = dict.fromkeys(live, truncated)
+        failed = [a for a in live if self._world.failed_now[0, self.possible_agents.index(a)]]
+        for agent in failed:  # it leaves the team (formation_env.disturbances)
+            terminations[agent], truncations[agent] = True, False
+            infos[agent]["termination_reason"] = TERMINATION_CODES[FAILED_CODE]
+            rewards[agent] = 0.0  # its motors stopped: no stage cost (as in vector_env)
+        self.agents = [a for a in live if a not in failed]
         if terminated or truncated:
             self.agents = []
         if self.render_mode == "human":
             self._render_human()
         return observations, rewards, terminations, truncations, infos
 
-    def _outputs(self, clipped: np.ndarray):
-        """Observations, rewards and infos of the world's last step or reset, as PettingZoo dicts."""
+    def _outputs(self, clipped: np.ndarray, live: list[str] | None = None):
+        """Observations, rewards and infos of the world's last step or reset, as PettingZoo dicts (of the agents
+        ``live``, default all)."""
         w = self._world
         leader_obs, follower_obs = w.leader_obs[0].copy(), w.follower_obs[0].copy()
         per_agent = w.metrics[0]  # cost, formation, velocity, attitude error, speed, violation, age, slot
@@ -217,7 +233,7 @@ class FormationParallelEnv(ParallelEnv):
         observations = {LEADER: leader_obs, **dict(zip(agents[1:], follower_obs))}
         rewards = dict(zip(agents, (-per_agent[0]).tolist()))
         visible = w.visible[0]
-        connected = [bool(visible.all()), *visible.tolist()]
+        connected = [bool((visible | ~w.active[0, 1:]).all()), *visible.tolist()]  # the leader: the whole team
         infos = {
             a: {
                 "formation_error": f, "velocity_error": v, "attitude_error": e, "connected": c, "speed": s,
@@ -227,6 +243,8 @@ class FormationParallelEnv(ParallelEnv):
             for a, (_, f, v, e, s, sv, age, se), c, cl in zip(agents, per_agent.T.tolist(), connected,
                                                                clipped.tolist())
         }
+        if live is not None and len(live) < len(agents):
+            observations, rewards, infos = ({a: d[a] for a in live} for d in (observations, rewards, infos))
         return observations, rewards, infos, reason
 
     def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -9,10 +9,17 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from formation_env.dynamics import OMEGA, POS, QUAT, STATE_DIM, VEL
+from formation_env.termination import min_pair_distance
+from formation_env.validation import check_int, check_real
+
+if TYPE_CHECKING:
+    from formation_env.scenarios import Scenario
 
 
 def hover_states(positions: Sequence[Sequence[float]], yaw_deg: float | Sequence[float] = 0.0,
@@ -41,3 +48,91 @@ def hover_states(positions: Sequence[Sequence[float]], yaw_deg: float | Sequence
     states[:, QUAT.start + 3] = np.cos(yaw / 2.0)
     states[:, OMEGA] = 0.0
     return states
+
+
+@dataclass(frozen=True)
+class RandomStart:
+    """Random starts (env option ``random_start``): every quad with a random attitude and velocity, every follower
+    displaced from its slot, still inside the sensing radius (eq. 5).
+
+    Per agent, leader first, from the env's generator: yaw psi ~ U[-max_yaw_deg, max_yaw_deg]; a tilt of
+    U[0, max_tilt_deg] about a horizontal axis of random direction (applied after the yaw, so the body z axis is
+    tilted by exactly that angle); a velocity of U[0, max_speed] in a direction uniform on the sphere; body rates 0.
+    Each follower's position is its slot (``x_L - chi_hat_FL``, R_hat = I) plus a displacement uniform in a ball of
+    radius ``max_displacement``; the positions are redrawn until every follower is within ``radius_fraction`` r of the
+    leader and every pair at least ``min_pair_distance`` apart.
+
+    Attributes:
+        max_yaw_deg: [deg], in [0, 180].
+        max_tilt_deg: [deg], in [0, 60) (60 deg is the default flip limit).
+        max_speed: [m/s] (v_max of eq. 3 is 0.1 m/s: a start above it must first be braked).
+        max_displacement: [m].
+        radius_fraction: in (0, 1].
+        min_pair_distance: [m].
+        leader_position: [m].
+        max_tries: rejection-sampling budget of the positions (ValueError beyond it).
+    """
+
+    max_yaw_deg: float = 180.0
+    max_tilt_deg: float = 20.0
+    max_speed: float = 0.3
+    max_displacement: float = 0.5
+    radius_fraction: float = 0.9
+    min_pair_distance: float = 0.5
+    leader_position: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    max_tries: int = 1000
+
+    def __post_init__(self) -> None:
+        check_real("RandomStart.max_yaw_deg", self.max_yaw_deg, 0.0, 180.0)
+        check_real("RandomStart.max_tilt_deg", self.max_tilt_deg, 0.0, 60.0, high_open=True)
+        check_real("RandomStart.max_speed", self.max_speed, low=0.0)
+        check_real("RandomStart.max_displacement", self.max_displacement, low=0.0)
+        check_real("RandomStart.radius_fraction", self.radius_fraction, 0.0, 1.0, low_open=True)
+        check_real("RandomStart.min_pair_distance", self.min_pair_distance, low=0.0)
+        check_int("RandomStart.max_tries", self.max_tries, minimum=1)
+        if np.shape(self.leader_position) != (3,) or not np.all(np.isfinite(self.leader_position)):
+            raise ValueError(f"RandomStart.leader_position must be 3 finite numbers [m], got {self.leader_position!r}")
+
+    def __call__(self, scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+        n = scenario.n_followers + 1
+        leader = np.asarray(self.leader_position, dtype=np.float64)
+        slots = np.vstack([leader, leader - scenario.chi_hat_FL_array])
+        reach = self.radius_fraction * scenario.sensing_radius
+        for _ in range(self.max_tries):
+            direction = rng.standard_normal((n, 3))
+            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+            radius = self.max_displacement * rng.random(n) ** (1.0 / 3.0)  # uniform in the ball
+            positions = slots + direction * radius[:, None]
+            positions[0] = leader
+            inside = np.linalg.norm(positions[1:] - leader, axis=1) <= reach
+            if inside.all() and min_pair_distance(positions) >= self.min_pair_distance:
+                break
+        else:
+            raise ValueError(f"RandomStart: no start with every follower within {reach:.3f} m of the leader and "
+                             f"pairs >= {self.min_pair_distance} m apart in {self.max_tries} draws for scenario "
+                             f"{scenario.name!r}; lower max_displacement or min_pair_distance")
+        yaw = np.radians(rng.uniform(-self.max_yaw_deg, self.max_yaw_deg, n))
+        tilt = np.radians(rng.uniform(0.0, self.max_tilt_deg, n))
+        tilt_axis = rng.uniform(0.0, 2.0 * np.pi, n)
+        velocity = rng.standard_normal((n, 3))
+        velocity *= (rng.uniform(0.0, self.max_speed, n) / np.linalg.norm(velocity, axis=1))[:, None]
+        states = np.zeros((n, STATE_DIM))
+        states[:, POS] = positions
+        states[:, VEL] = velocity
+        q_yaw = np.column_stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)])
+        s = np.sin(tilt / 2)
+        q_tilt = np.column_stack([np.cos(tilt_axis) * s, np.sin(tilt_axis) * s, np.zeros(n), np.cos(tilt / 2)])
+        states[:, QUAT] = _quat_product(q_tilt, q_yaw)
+        return states
+
+
+def _quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton products p q of rows (n, 4), scalar last (x, y, z, w): rotate by q, then by p."""
+    px, py, pz, pw = p.T
+    qx, qy, qz, qw = q.T
+    return np.column_stack([
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+        pw * qw - px * qx - py * qy - pz * qz,
+    ])

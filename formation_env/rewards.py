@@ -139,6 +139,7 @@ def stage_costs(
     chi_LF: np.ndarray,
     chi_FL: np.ndarray,
     visible: np.ndarray,
+    active: np.ndarray,
     weights: np.ndarray,
     cost: np.ndarray,
     formation_error: np.ndarray,
@@ -149,10 +150,10 @@ def stage_costs(
     """Per-agent stage cost (module docstring) and the info quantities, for agents 0 (leader) .. M.
 
     ``formation_error`` is ||e_{F_i L}|| for follower i and the RMS of the followers' errors for the leader;
-    ``velocity_error`` is ||e_v||; ``att_error`` is e_R; ``speed`` is ||v||.
+    ``velocity_error`` is ||e_v||; ``att_error`` is e_R; ``speed`` is ||v||. A follower out of the team
+    (``active[i]`` False: failed) has its own entries but is left out of the leader's cost and RMS.
     """
     n = states.shape[0]
-    m = n - 1
     q_f = weights[0:3]
     q_v = weights[3:6]
     q_r = weights[6:10]
@@ -165,6 +166,7 @@ def stage_costs(
     sq_sum = 0.0
     leader_form = 0.0
     n_lost = 0
+    n_team = 0
     for i in range(n):
         qx, qy, qz = states[i, 6], states[i, 7], states[i, 8]
         e_r = 2.0 * (qx * qx + qy * qy + qz * qz)
@@ -192,19 +194,21 @@ def stage_costs(
             e2 = chi_hat_FL[f, 2] - chi_FL[f, 2]
             c += q_f[0] * e0 * e0 + q_f[1] * e1 * e1 + q_f[2] * e2 * e2
             formation_error[i] = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            leader_form += e0 * e0 + e1 * e1 + e2 * e2
-            if visible[f]:
-                # eq. 9a: chi_hat_LF = -chi_hat_FL (R_hat = I)
-                l0 = -chi_hat_FL[f, 0] - chi_LF[f, 0]
-                l1 = -chi_hat_FL[f, 1] - chi_LF[f, 1]
-                l2 = -chi_hat_FL[f, 2] - chi_LF[f, 2]
-                e_sum[0] += l0
-                e_sum[1] += l1
-                e_sum[2] += l2
-                sq_sum += q_f[0] * l0 * l0 + q_f[1] * l1 * l1 + q_f[2] * l2 * l2
-            else:
-                c += disconnect
-                n_lost += 1
+            if active[i]:  # a failed follower is out of the leader's cost
+                leader_form += e0 * e0 + e1 * e1 + e2 * e2
+                n_team += 1
+                if visible[f]:
+                    # eq. 9a: chi_hat_LF = -chi_hat_FL (R_hat = I)
+                    l0 = -chi_hat_FL[f, 0] - chi_LF[f, 0]
+                    l1 = -chi_hat_FL[f, 1] - chi_LF[f, 1]
+                    l2 = -chi_hat_FL[f, 2] - chi_LF[f, 2]
+                    e_sum[0] += l0
+                    e_sum[1] += l1
+                    e_sum[2] += l2
+                    sq_sum += q_f[0] * l0 * l0 + q_f[1] * l1 * l1 + q_f[2] * l2 * l2
+                else:
+                    c += disconnect
+                    n_lost += 1
         excess = s - v_max[i]
         if excess > 0.0:
             c += speed_weight * excess / v_max[i]
@@ -216,21 +220,24 @@ def stage_costs(
     else:
         cost[0] += sq_sum
     cost[0] += disconnect * n_lost
-    formation_error[0] = np.sqrt(leader_form / m)
+    formation_error[0] = np.sqrt(leader_form / n_team) if n_team > 0 else 0.0
 
 
 @numba.njit(cache=True)
-def slot_errors(states: np.ndarray, chi_hat_FL: np.ndarray, out: np.ndarray) -> None:
+def slot_errors(states: np.ndarray, chi_hat_FL: np.ndarray, active: np.ndarray, out: np.ndarray) -> None:
     """Inertial distance of each follower to its slot, ||x_L - chi_hat_{F_i L} - x_{F_i}|| (R_hat = I, section 5),
-    into ``out[1:]``, and their RMS into ``out[0]`` [m]. Unlike the body-frame error of eq. 9b it sees a follower
-    that is yawed by psi on the slot rotated by psi about the leader."""
+    into ``out[1:]``, and their RMS over the followers in the team (``active``) into ``out[0]`` [m]. Unlike the
+    body-frame error of eq. 9b it sees a follower that is yawed by psi on the slot rotated by psi about the leader."""
     m = states.shape[0] - 1
     total = 0.0
+    n_team = 0
     for i in range(m):
         e0 = states[0, 0] - chi_hat_FL[i, 0] - states[i + 1, 0]
         e1 = states[0, 1] - chi_hat_FL[i, 1] - states[i + 1, 1]
         e2 = states[0, 2] - chi_hat_FL[i, 2] - states[i + 1, 2]
         sq = e0 * e0 + e1 * e1 + e2 * e2
         out[i + 1] = np.sqrt(sq)
-        total += sq
-    out[0] = np.sqrt(total / m)
+        if active[i + 1]:
+            total += sq
+            n_team += 1
+    out[0] = np.sqrt(total / n_team) if n_team > 0 else 0.0

@@ -1,5 +1,5 @@
 """Episode-ending events: a flipped quad, a collision, a non-finite or out-of-bounds state (and, optionally, a lost
-follower).
+follower or a quad on the ground).
 
 A state is out of bounds when a position, velocity or body-rate component exceeds ``STATE_BOUNDS`` (10^6 m,
 10^4 m/s, 10^4 rad/s): no quad of this task gets near them, and inside them every observation, reward and info is
@@ -7,7 +7,8 @@ finite (float32). Initial states outside them are rejected by ``reset``.
 
 ``info["termination_reason"]`` is a numeric code (so that every info value is a number, as TorchRL and RLlib need);
 ``TERMINATION_REASONS[code]`` is its name: 0 "" (not terminated), 1 "flipped", 2 "collision", 3 "non_finite_state",
-4 "state_out_of_bounds", 5 "disconnected".
+4 "state_out_of_bounds", 5 "disconnected", 6 "ground" (option ``ground``: a team quad reached z = 0), and, for one
+agent only, 7 "failed" (option ``failure_follower``: that follower left the team; the others go on).
 """
 
 from __future__ import annotations
@@ -16,11 +17,13 @@ import numba
 import numpy as np
 
 FLIPPED, COLLISION, NONFINITE, DISCONNECTED = "flipped", "collision", "non_finite_state", "disconnected"
+GROUND, FAILED = "ground", "failed"
 OUT_OF_BOUNDS = "state_out_of_bounds"
 UNDEFINED_COST = (NONFINITE, OUT_OF_BOUNDS)
 """Reasons whose final state has no meaningful stage cost: the step's reward is ``-CostWeights.crash_penalty``."""
 NOT_TERMINATED_CODE, FLIPPED_CODE, COLLISION_CODE, NONFINITE_CODE, OUT_OF_BOUNDS_CODE, DISCONNECTED_CODE = range(6)
-TERMINATION_REASONS = ("", FLIPPED, COLLISION, NONFINITE, OUT_OF_BOUNDS, DISCONNECTED)
+GROUND_CODE, FAILED_CODE = 6, 7
+TERMINATION_REASONS = ("", FLIPPED, COLLISION, NONFINITE, OUT_OF_BOUNDS, DISCONNECTED, GROUND, FAILED)
 """Name of each termination code (index = code)."""
 
 POSITION_BOUND, VELOCITY_BOUND, RATE_BOUND = 1e6, 1e4, 1e4
@@ -29,25 +32,33 @@ STATE_BOUNDS = np.array([POSITION_BOUND] * 3 + [VELOCITY_BOUND] * 3 + [1.0] * 4 
 
 
 @numba.njit(cache=True)
-def _check(states: np.ndarray, cos_max_tilt: float, collision_distance: float, bounds: np.ndarray) -> int:
+def _check(states: np.ndarray, active: np.ndarray, cos_max_tilt: float, collision_distance: float,
+           bounds: np.ndarray, ground: bool) -> int:
     """0 = fine, 1 = flipped (body z tilted past the limit), 2 = collision, 3 = non-finite state, 4 = a state
-    component beyond ``bounds``."""
+    component beyond ``bounds``, 6 = on the ground (z <= 0, when ``ground``); over the quads in the team
+    (``active``)."""
     n = states.shape[0]
     for i in range(n):
         for j in range(states.shape[1]):
-            if not np.isfinite(states[i, j]):
+            if active[i] and not np.isfinite(states[i, j]):
                 return 3
     for i in range(n):
         for j in range(states.shape[1]):
-            if abs(states[i, j]) > bounds[j] + 1e-9:
+            if active[i] and abs(states[i, j]) > bounds[j] + 1e-9:
                 return 4
     for i in range(n):
         qx, qy = states[i, 6], states[i, 7]
-        if 1.0 - 2.0 * (qx * qx + qy * qy) < cos_max_tilt:  # R(q)[2, 2] = cos(tilt)
+        if active[i] and 1.0 - 2.0 * (qx * qx + qy * qy) < cos_max_tilt:  # R(q)[2, 2] = cos(tilt)
             return 1
+    if ground:
+        for i in range(n):
+            if active[i] and states[i, 2] <= 0.0:
+                return 6
     limit = collision_distance * collision_distance
     for i in range(n):
         for j in range(i + 1, n):
+            if not (active[i] and active[j]):
+                continue
             dx = states[i, 0] - states[j, 0]
             dy = states[i, 1] - states[j, 1]
             dz = states[i, 2] - states[j, 2]
@@ -108,8 +119,10 @@ def termination_name(code: int) -> str:
     return TERMINATION_REASONS[int(code)]
 
 
-def termination_reason(states: np.ndarray, cos_max_tilt: float, collision_distance: float) -> str:
+def termination_reason(states: np.ndarray, cos_max_tilt: float, collision_distance: float,
+                       ground: bool = False) -> str:
     """Why the team's episode must end now ("" if it need not): a tilt whose cosine is below ``cos_max_tilt``
     (``cos(radians(scenario.max_tilt_deg))``), two quads closer than ``collision_distance`` [m], a non-finite
-    state, or a state beyond ``STATE_BOUNDS``."""
-    return TERMINATION_REASONS[_check(states, cos_max_tilt, collision_distance, STATE_BOUNDS)]
+    state, a state beyond ``STATE_BOUNDS``, or (``ground``) a quad at z <= 0."""
+    active = np.ones(states.shape[0], dtype=np.bool_)
+    return TERMINATION_REASONS[_check(states, active, cos_max_tilt, collision_distance, STATE_BOUNDS, ground)]

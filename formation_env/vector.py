@@ -19,7 +19,10 @@ of arrays: per follower (E, M) ``formation_error``, ``slot_error``, ``velocity_e
 (E,) ``leader_formation_error`` (RMS over the followers), ``leader_slot_error``, ``leader_velocity_error``,
 ``leader_attitude_error``, ``leader_speed``, ``leader_speed_violation``, ``leader_action_clipped`` and
 ``termination_reason`` (int codes, ``formation_env.TERMINATION_REASONS``). The privileged quantities
-(``formation_env.PRIVILEGED_INFOS``: errors, speed) are for evaluation, not inputs.
+(``formation_env.PRIVILEGED_INFOS``: errors, speed) are for evaluation, not inputs. ``active`` (E, M) bool says which
+followers are in the team: with the option ``failure_follower`` a follower fails at ``failure_time`` (``failed``
+(E, M) is True in that step); from then on its reward is 0, its action is ignored and its observation and infos
+are not meaningful, until its formation resets.
 
 ## Autoreset: Gymnasium's ``SAME_STEP`` mode
 A formation whose episode ends in a step is reset inside that same step: the returned ``obs`` and ``infos`` rows of
@@ -162,6 +165,8 @@ class FormationVectorEnv:
         world.step(rows)
         obs = self._observations()
         reward = np.negative(world.metrics[:, 0])  # minus the stage cost, (E, M + 1)
+        if world.plant.failure_follower:
+            reward[~world.active] = 0.0
         rewards = {"leader": reward[:, 0], "followers": reward[:, 1:]}
         terminated = world.reason != 0
         truncated = world.k >= self.max_cycles
@@ -193,6 +198,7 @@ class FormationVectorEnv:
             "leader_formation_error": leader[:, 1], "leader_velocity_error": leader[:, 2],
             "leader_attitude_error": leader[:, 3], "leader_speed": leader[:, 4], "leader_speed_violation": leader[:, 5],
             "leader_action_clipped": clipped[:, 0], "termination_reason": self.world.reason,
+            "active": self.world.active[:, 1:].copy(), "failed": self.world.failed_now[:, 1:].copy(),
         }
 
     def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -31,7 +31,9 @@ from formation_env import actions as act
 from formation_env import dynamics
 from formation_env.communication import MESSAGE_DIM, draw_deliveries, transmit_row
 from formation_env.config import EnvConfig
+from formation_env.disturbances import _plant_inputs, _rest_on_ground
 from formation_env.observations import ObservationBuilder, _fill_observations
+from formation_env.paths import PATHS
 from formation_env.rewards import input_scale, slot_errors, stage_costs
 from formation_env.scenarios import DisplacedStart, ReferenceTable, Scenario
 from formation_env.sensing import _measure_rows, draw_noise, relative_geometry
@@ -86,7 +88,14 @@ class FormationWorld:
         self._cos_max_tilt = float(np.cos(np.deg2rad(scenario.max_tilt_deg)))
         self._crash_penalty = float(config.cost_weights.crash_penalty)
         self._reference = ReferenceTable(scenario, self.max_cycles + scenario.horizon + 1)  # chunked
-        self._table, self._table_start = self._reference.cover(0, scenario.horizon)
+        self._path = PATHS.get(config.reference_path)  # None: the scenario's v_hat (eq. 19)
+        self._table_start = 0
+        if self._path is None:
+            self._cover_reference(0, scenario.horizon)
+        else:  # one full table per formation, drawn at each reset (formation_env.paths)
+            self._table = np.zeros((b, self._reference.n_steps, 3))
+        self._start_sampler = config.start_sampler or scenario.initial_conditions
+        self._init_plant(config, b, m)
         self.builder = ObservationBuilder(m, scenario.horizon, config.include_position, self._chi_hat_FL,
                                           config.broadcast_position, self.known_bounds())
         self._noise = config.sensing_noise
@@ -107,6 +116,26 @@ class FormationWorld:
         self._all_rows = np.arange(b)
         self._new_outputs()
 
+    def _init_plant(self, config: EnvConfig, b: int, m: int) -> None:
+        """The true plant's state (``formation_env.disturbances``): gains, lag, wind, faults, who is in the team."""
+        plant = config.disturbances
+        plant.check_followers(m)
+        self.plant = plant
+        self._plant_on = plant.enabled
+        self._ground = bool(config.ground)
+        self.active = np.ones((b, m + 1), dtype=np.bool_)  # in the team (False: failed)
+        self.failed_now = np.zeros((b, m + 1), dtype=np.bool_)  # failed in the last step
+        self._gains = np.ones((b, m + 1, act.ACTION_DIM))  # per episode: [g_T, g_tau, g_tau, g_tau]
+        self._gain_rows = np.ones((b * (m + 1), act.ACTION_DIM))  # the gains with the faults of this step
+        self._applied = np.zeros((b, m + 1, act.ACTION_DIM))  # the lagged input
+        self._true_u = np.zeros((b * (m + 1), act.ACTION_DIM))
+        self._gusts = np.zeros((b, m + 1, 3))
+        self._force_rows = np.tile(np.asarray(plant.wind_force, dtype=np.float64), (b * (m + 1), 1))
+        delta = self.scenario.delta
+        self._lag_alpha, self._gust_decay = plant.lag_alpha(delta), plant.gust_decay(delta)
+        self._k_loss = plant.first_step(plant.thrust_loss_time, delta)
+        self._k_fail = plant.first_step(plant.failure_time, delta)
+
     def known_bounds(self) -> tuple[tuple[str, float, float], ...]:
         """The observation ranges known from the task: ranges d in [0, r] (eq. 6, read at most r), the message age
         in [0, max_cycles + delay] (it starts at d and grows by at most one per step), the offsets chi_hat and the
@@ -115,7 +144,10 @@ class FormationWorld:
         bounds = (("d_", 0.0, float(self.scenario.sensing_radius)),
                   ("message_age", 0.0, float(self.max_cycles + self.config.comm.delay_steps)),
                   ("chi_hat", -chi, chi))
-        if len(self._table) < self._reference.n_steps:  # chunked: the extremes of v_hat are not known up front
+        if self._path is not None:
+            v_hi = self._path.speed_bound(float(self._v_max[0]))
+            return (*bounds, ("v_hat", -v_hi, v_hi), ("w_v_hat_L", -v_hi, v_hi))
+        if self._chunked_reference():  # the extremes of v_hat are not known up front
             return bounds
         v_lo, v_hi = float(self._table.min()), float(self._table.max())
         return (*bounds, ("v_hat", v_lo, v_hi), ("w_v_hat_L", v_lo, v_hi))
@@ -124,11 +156,16 @@ class FormationWorld:
 
     def v_hat_at(self, formation: int) -> np.ndarray:
         """v_hat_L of ``formation`` at its current step (3,)."""
-        return self._table[self.k[formation] - self._table_start]
+        return self._table[formation if len(self._table) > 1 else 0, self.k[formation] - self._table_start]
 
     def _cover_reference(self, lo: int, hi: int) -> None:
-        """Hold the v_hat rows of the control steps lo .. hi in the table the kernels read (``ReferenceTable``)."""
-        self._table, self._table_start = self._reference.cover(lo, hi)
+        """Hold the v_hat rows of the control steps lo .. hi in the table the kernels read (``ReferenceTable``); the
+        kernels read ``table[b]`` for formation b, or ``table[0]`` for all when it holds one (the scenario's)."""
+        rows, self._table_start = self._reference.cover(lo, hi)
+        self._table = rows[None]
+
+    def _chunked_reference(self) -> bool:
+        return self._path is None and self._table.shape[1] < self._reference.n_steps
 
     # ------------------------------------------------------------------ outputs
 
@@ -162,16 +199,18 @@ class FormationWorld:
             self.states[rows] = self._sample_starts([self.rngs[b] for b in rows.tolist()])
         else:
             self.states[rows] = initial_states
-        self._cover_reference(0, self.scenario.horizon)  # the windows of a fresh episode
+        self.k[rows] = 0
+        self._reset_plant(rows)
+        if self._path is None:
+            self._cover_reference(0, self.scenario.horizon)  # the windows of a fresh episode
         messages = np.empty((len(rows), MESSAGE_DIM))  # w_L of eq. 8 at k = 0
         messages[:, : dynamics.STATE_DIM] = self.states[rows, 0]
-        messages[:, dynamics.STATE_DIM :] = self._table[0 - self._table_start]
+        messages[:, dynamics.STATE_DIM :] = self._table[rows if len(self._table) > 1 else 0, 0 - self._table_start]
         self.history[rows] = messages[:, None]
         self.received[rows] = messages[:, None]
         self.head[rows] = 0
         self.age[rows] = self._comm.delay_steps
         self._u[rows] = self.u_hover
-        self.k[rows] = 0
         if fresh_outputs:
             self._new_outputs()
         range_noise, bearing_noise = self._draw_noise(rows)
@@ -183,10 +222,59 @@ class FormationWorld:
 
     def _sample_starts(self, rngs: list) -> np.ndarray:
         """Start states from each generator (the default sampler batched; any other one formation by one)."""
-        sampler = self.scenario.initial_conditions
+        sampler = self._start_sampler
         if isinstance(sampler, DisplacedStart):
             return sampler.sample_many(self.scenario, rngs)
-        return np.stack([self.scenario.sample_initial_states(rng) for rng in rngs])
+        return np.stack([self.sample_start(rng) for rng in rngs])
+
+    def sample_start(self, rng: np.random.Generator) -> np.ndarray:
+        """One start (M + 1, 13) from the scenario's sampler, or the ``random_start`` option's."""
+        states = np.asarray(self._start_sampler(self.scenario, rng), dtype=np.float64)
+        if states.shape != (self.n_followers + 1, dynamics.STATE_DIM):
+            raise ValueError(f"Scenario {self.scenario.name!r}: the start sampler returned shape {states.shape}")
+        return states
+
+    def _reset_plant(self, rows: np.ndarray) -> None:
+        """Per formation of ``rows``: all in the team, the lag at hover; draws (formation_env.disturbances,
+        formation_env.paths) from its generator in this order: airframe, path, initial gust."""
+        self.active[rows] = True
+        self.failed_now[rows] = False
+        self._applied[rows] = self.u_hover
+        plant, m = self.plant, self.n_followers
+        param_rows = self._param_rows.reshape(self.n_formations, m + 1, dynamics.PARAM_DIM)
+        for b in rows.tolist():
+            rng = self.rngs[b]
+            if plant.airframe:
+                param_rows[b], gains = plant.draw_airframe(self._packed_params, rng)
+                self._gains[b] = gains[:, [0, 1, 1, 1]]
+            if self._path is not None:
+                self._table[b] = self._path.table(self._reference.n_steps, self.scenario.delta,
+                                                  float(self._v_max[0]), rng)
+            if plant.wind_gust_std > 0.0:
+                self._gusts[b] = plant.draw_gusts(m + 1, rng)
+        self._update_plant(rows)
+
+    def _update_plant(self, rows: np.ndarray) -> None:
+        """This step's faults (from k, formation_env.disturbances), who is in the team, and the wind force rows."""
+        plant, m = self.plant, self.n_followers
+        if not self._plant_on:
+            return
+        gains = self._gain_rows.reshape(self.n_formations, m + 1, act.ACTION_DIM)
+        gains[rows] = self._gains[rows]
+        k = self.k[rows]
+        if plant.thrust_loss > 0.0:
+            lost = rows[k >= self._k_loss]
+            gains[lost, plant.thrust_loss_follower] *= 1.0 - plant.thrust_loss
+        if plant.failure_follower > 0:
+            f = plant.failure_follower
+            failing = rows[self.active[rows, f] & (k >= self._k_fail)]
+            self.failed_now[rows] = False
+            self.failed_now[failing, f] = True
+            self.active[failing, f] = False
+            gains[rows] *= self.active[rows][:, :, None]
+        if plant.wind:
+            force = self._force_rows.reshape(self.n_formations, m + 1, 3)
+            force[rows] = np.asarray(plant.wind_force) + self._gusts[rows]
 
     # ------------------------------------------------------------------ step
 
@@ -195,10 +283,14 @@ class FormationWorld:
         if actions.shape != self._u.shape:
             raise ValueError(f"actions must have shape {self._u.shape}, got {actions.shape}")
         rows = self._all_rows
-        if len(self._table) < self._reference.n_steps:  # a chunked table (very long episodes)
+        if self._chunked_reference():  # a chunked table (very long episodes)
             self._cover_reference(int(self.k.min()) + 1, int(self.k.max()) + 1 + self.scenario.horizon)
         got = self._draw_deliveries(rows)
         range_noise, bearing_noise = self._draw_noise(rows)
+        if self.plant.wind_gust_std > 0.0:
+            for b in rows.tolist():
+                self.plant.step_gusts(self._gusts[b], self._gust_decay, self.rngs[b])
+        self._update_plant(rows)
         self._new_outputs(np.empty)  # the step writes every entry
         parallel = self.parallel and self.n_formations >= PARALLEL_MIN_FORMATIONS
         if parallel:
@@ -206,7 +298,8 @@ class FormationWorld:
         kernel = _step_parallel if parallel else _step_serial
         kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64),
                self._limit_rows, self._param_rows, self.scenario.delta, dynamics.RK4_SUBSTEPS, self.history,
-               self.head, got, self._comm.delay_steps, *self._kernel_args(range_noise, bearing_noise))
+               self.head, got, self._comm.delay_steps, self._plant_on, self._applied, self._gain_rows,
+               self._lag_alpha, self._force_rows, self._true_u, *self._kernel_args(range_noise, bearing_noise))
 
     # ------------------------------------------------------------------ random draws (each formation's generator)
 
@@ -238,7 +331,7 @@ class FormationWorld:
                 self._crash_penalty, range_noise, bearing_noise, self.received, self.age,
                 self.config.include_position, self.builder.message_start, self.config.terminate_on_disconnect,
                 self._u, self.u_hover, self._u_scale, self._v_max, self._weights, self.leader_obs, self.follower_obs,
-                self.metrics, self.visible, self.reason)
+                self.metrics, self.visible, self.reason, self.active, self._ground)
 
 
 # --------------------------------------------------------------------------------------------- compiled kernels
@@ -262,10 +355,11 @@ def _finite_stand_in(states, bounds):  # pragma: no cover - compiled
 def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds, undefined_codes,
                  crash_penalty, range_noise, bearing_noise, received, age, include_position, message_start,
                  terminate_on_disconnect, u, u_hover, u_scale, v_max, weights, leader_obs, follower_obs, metrics,
-                 visible, chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F):  # pragma: no cover - compiled
+                 visible, active, ground, chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F):  # pragma: no cover
     """Termination check, sensing (eqs. 5-6), observations and stage costs (eqs. 9, 12, 17) of one formation;
-    returns its termination code. ``chi_LF`` ... ``beta_F`` are scratch arrays (M, 3) / (M,)."""
-    code = _check(states, cos_max_tilt, collision_distance, bounds)
+    returns its termination code. ``chi_LF`` ... ``beta_F`` are scratch arrays (M, 3) / (M,). A follower out of the
+    team (``active`` False: failed) is not sensed by the leader and not part of the checks or the leader's cost."""
+    code = _check(states, active, cos_max_tilt, collision_distance, bounds, ground)
     undefined = False
     for c in undefined_codes:
         undefined |= code == c
@@ -274,7 +368,7 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
     m = states.shape[0] - 1
     relative_geometry(states, chi_LF, chi_FL, dist)
     for i in range(m):
-        visible[i] = dist[i] <= radius  # eq. 5
+        visible[i] = dist[i] <= radius and active[i + 1]  # eq. 5
     _measure_rows(chi_LF, dist, visible, range_noise[0], bearing_noise[0], d_L, beta_L)
     _measure_rows(chi_FL, dist, visible, range_noise[1], bearing_noise[1], d_F, beta_F)
     for i in range(m):  # a range sensor reads at most r (noise cannot push a reading past it)
@@ -282,7 +376,7 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
         d_F[i] = min(d_F[i], radius)
     _fill_observations(states, window, chi_hat_FL, d_F, beta_F, d_L, beta_L, visible, received, age,
                        include_position, message_start, leader_obs, follower_obs)
-    stage_costs(states, u, u_hover, u_scale, v_max, window[0], chi_hat_FL, chi_LF, chi_FL, visible, weights,
+    stage_costs(states, u, u_hover, u_scale, v_max, window[0], chi_hat_FL, chi_LF, chi_FL, visible, active, weights,
                 metrics[0], metrics[1], metrics[2], metrics[3], metrics[4])
     if undefined:
         for i in range(m + 1):
@@ -293,7 +387,7 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
     metrics[6, 0] = 0.0
     for i in range(m):
         metrics[6, i + 1] = age[i]
-    slot_errors(states, chi_hat_FL, metrics[7])
+    slot_errors(states, chi_hat_FL, active, metrics[7])
     if code == 0 and terminate_on_disconnect:
         for i in range(m):
             if not visible[i]:
@@ -313,7 +407,8 @@ def _observe_source(parallel: bool):
     def _observe_rows(n_chunks, rows, states, k, table, table_start, horizon, chi_hat_FL, cos_max_tilt,
                       collision_distance, radius, bounds, undefined_codes, crash_penalty, range_noise, bearing_noise,
                       received, age, include_position, message_start, terminate_on_disconnect, u, u_hover, u_scale,
-                      v_max, weights, leader_obs, follower_obs, metrics, visible, reason):  # pragma: no cover
+                      v_max, weights, leader_obs, follower_obs, metrics, visible, reason, active,
+                      ground):  # pragma: no cover
         """``_observe_one`` for the formations ``rows``, in ``n_chunks`` chunks (one scratch set per chunk)."""
         m = states.shape[1] - 1
         n = rows.shape[0]
@@ -323,26 +418,29 @@ def _observe_source(parallel: bool):
             d_L, beta_L, d_F, beta_F = np.empty(m), np.empty((m, 3)), np.empty(m), np.empty((m, 3))
             for ii in range(c * n // n_chunks, (c + 1) * n // n_chunks):
                 b = rows[ii]
-                window = table[k[b] - table_start : k[b] - table_start + horizon + 1]
+                rows_b = table[b] if table.shape[0] > 1 else table[0]
+                window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
                 reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius,
                                          bounds, undefined_codes, crash_penalty, range_noise[b], bearing_noise[b],
                                          received[b], age[b], include_position, message_start,
                                          terminate_on_disconnect, u[b], u_hover, u_scale, v_max, weights,
-                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], chi_LF, chi_FL,
-                                         dist, d_L, beta_L, d_F, beta_F)
+                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground,
+                                         chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F)
 
     return _observe_rows
 
 
 def _step_source(parallel: bool):
-    def _step_rows(n_chunks, actions, limit_rows, param_rows, dt, substeps, history, head, got, delay, states, k, table,
-                   table_start, horizon, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds, undefined_codes,
-                   crash_penalty, range_noise, bearing_noise, received, age, include_position, message_start,
-                   terminate_on_disconnect, u, u_hover, u_scale, v_max, weights, leader_obs, follower_obs, metrics,
-                   visible, reason):  # pragma: no cover - compiled
+    def _step_rows(n_chunks, actions, limit_rows, param_rows, dt, substeps, history, head, got, delay, plant, applied,
+                   gain_rows, lag_alpha, force_rows, true_u, states, k, table, table_start, horizon, chi_hat_FL,
+                   cos_max_tilt, collision_distance, radius, bounds, undefined_codes, crash_penalty, range_noise,
+                   bearing_noise, received, age, include_position, message_start, terminate_on_disconnect, u, u_hover,
+                   u_scale, v_max, weights, leader_obs, follower_obs, metrics, visible, reason, active,
+                   ground):  # pragma: no cover - compiled
         """One control step of every formation, in ``n_chunks`` chunks of consecutive formations: eq. 4 and eq. 2 over
         the chunk's agent rows at once, then per formation the broadcast of eq. 8 and ``_observe_one``.
-        ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5)."""
+        ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5). With
+        ``plant`` the true plant of ``formation_env.disturbances`` (lag, gains, faults, wind force) is integrated."""
         n_formations, n_agents = states.shape[0], states.shape[1]
         m = n_agents - 1
         flat_states = states.reshape(n_formations * n_agents, dynamics.STATE_DIM)
@@ -355,7 +453,15 @@ def _step_source(parallel: bool):
             act._action_to_input_rows(flat_actions[r0:r1], limit_rows[r0:r1], flat_u[r0:r1])
             chunk_states = flat_states[r0:r1]
             # row by row, so in place is safe
-            dynamics._step_batch(chunk_states, flat_u[r0:r1], param_rows[r0:r1], dt, substeps, chunk_states)
+            if plant:
+                flat_applied = applied.reshape(n_formations * n_agents, act.ACTION_DIM)
+                _plant_inputs(flat_u[r0:r1], flat_applied[r0:r1], gain_rows[r0:r1], lag_alpha, true_u[r0:r1])
+                dynamics._step_batch_forced(chunk_states, true_u[r0:r1], param_rows[r0:r1], force_rows[r0:r1], dt,
+                                            substeps, chunk_states)
+                if ground:
+                    _rest_on_ground(chunk_states, active.reshape(n_formations * n_agents)[r0:r1])
+            else:
+                dynamics._step_batch(chunk_states, flat_u[r0:r1], param_rows[r0:r1], dt, substeps, chunk_states)
             message = np.empty(MESSAGE_DIM)
             chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
             d_L, beta_L, d_F, beta_F = np.empty(m), np.empty((m, 3)), np.empty(m), np.empty((m, 3))
@@ -363,16 +469,17 @@ def _step_source(parallel: bool):
                 k[b] += 1
                 for j in range(dynamics.STATE_DIM):
                     message[j] = states[b, 0, j]
+                rows_b = table[b] if table.shape[0] > 1 else table[0]
                 for j in range(3):
-                    message[dynamics.STATE_DIM + j] = table[k[b] - table_start, j]
+                    message[dynamics.STATE_DIM + j] = rows_b[k[b] - table_start, j]
                 transmit_row(message, history[b], head[b : b + 1], received[b], age[b], got[b], delay)
-                window = table[k[b] - table_start : k[b] - table_start + horizon + 1]
+                window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
                 reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius,
                                          bounds, undefined_codes, crash_penalty, range_noise[b], bearing_noise[b],
                                          received[b], age[b], include_position, message_start,
                                          terminate_on_disconnect, u[b], u_hover, u_scale, v_max, weights,
-                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], chi_LF, chi_FL,
-                                         dist, d_L, beta_L, d_F, beta_F)
+                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground,
+                                         chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F)
 
     return _step_rows
 

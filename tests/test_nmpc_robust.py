@@ -256,7 +256,8 @@ def test_nmpc_stage_cost_equals_env_stage_cost():
         cost = np.zeros(m + 1)
         info = [np.zeros(m + 1) for _ in range(4)]
         stage_costs(states, u, np.tile(hover, (m + 1, 1)), np.tile(scale, (m + 1, 1)), np.full(m + 1, PARAMS.v_max),
-                    v_hat, chi_hat_FL, chi_LF, chi_FL, np.ones(m, dtype=np.bool_), weights.packed(), cost, *info)
+                    v_hat, chi_hat_FL, chi_LF, chi_FL, np.ones(m, dtype=np.bool_), np.ones(m + 1, dtype=np.bool_),
+                    weights.packed(), cost, *info)
         z_lead = np.concatenate([states[0], (-chi_hat_FL - chi_LF).ravel()])  # chi_hat_LF = -chi_hat_FL
         p_lead = np.concatenate([np.ones(m), np.full(m, PARAMS.v_max), -chi_hat_FL.ravel()])
         r = np.asarray(lead.residual(z_lead, u[0], p_lead, v_hat)).ravel()

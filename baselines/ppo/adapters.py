@@ -189,6 +189,9 @@ class SharedFollowerVecEnv(VecEnv):
     ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        if (env_options or {}).get("failure_follower"):
+            raise ValueError("env option failure_follower is not supported for training: a failed follower's slot "
+                             "cannot reset on its own (evaluate failures with formation-env evaluate instead)")
         self.venv = formation_env.vector_env(scenario, n_envs, max_cycles=max_cycles, **(env_options or {}))
         self.n_followers = self.venv.n_followers
         self.followers = [f"follower_{j}" for j in range(1, self.n_followers + 1)]

@@ -46,11 +46,14 @@ _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not 
 @click.option("--eval-every", type=click.IntRange(min=1), default=_DEFAULTS["eval_every"], show_default=True)
 @click.option("--eval-episodes", type=click.IntRange(min=1), default=_DEFAULTS["eval_episodes"], show_default=True)
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar.")
+@click.option("--recipe", type=click.Choice(["nominal", "robust"]), default="nominal", show_default=True,
+              help="Training conditions: nominal, or robust (airframe spread, wind gusts, random starts, broadcast "
+                   "loss, ground: baselines.ppo.train.ROBUST_ENV_OPTIONS).")
 def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_workers, features, normalize_obs,
                   bc_samples, log_std_init, learning_rate, lr_final_fraction, target_kl, crash_penalty, max_cycles,
-                  checkpoint_every, eval_every, eval_episodes, progress):
+                  checkpoint_every, eval_every, eval_episodes, progress, recipe):
     """Train a parameter-shared PPO follower policy (TensorBoard logs, checkpoints, --resume)."""
-    from baselines.ppo.train import train
+    from baselines.ppo.train import RECIPES, train
 
     try:
         cfg = TrainConfig(scenario=scenario, timesteps=timesteps, seed=seed, leader=leader, n_envs=n_envs,
@@ -59,7 +62,7 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
                           log_std_init=log_std_init, learning_rate=learning_rate,
                           lr_final_fraction=lr_final_fraction, target_kl=target_kl or None,
                           crash_penalty=crash_penalty, max_cycles=max_cycles, checkpoint_every=checkpoint_every,
-                          eval_every=eval_every, eval_episodes=eval_episodes)
+                          eval_every=eval_every, eval_episodes=eval_episodes, env_options=dict(RECIPES[recipe]))
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
     try:

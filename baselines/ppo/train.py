@@ -47,8 +47,20 @@ from baselines.ppo.adapters import (
 )
 from baselines.ppo.features import FollowerFeatures
 from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, policy_file_problem, save_policy, write_atomic
+from formation_env.config import EnvConfig
 
 CHECKPOINT_RE = re.compile(r"ppo_(\d+)\.zip$")
+
+ROBUST_ENV_OPTIONS = {
+    "airframe_spread": 0.2,  # mass, inertia, thrust and torque gains each within +-20 % per episode and quad
+    "wind_gust_std": 0.03,  # [N] Ornstein-Uhlenbeck gusts, about 4.5 % of the weight (0.68 kg)
+    "wind_gust_tau": 2.0,  # [s]
+    "random_start": True,  # yaw up to 180 deg, tilt up to 20 deg, speed up to 0.3 m/s, displaced within r
+    "message_loss": 0.3,  # broadcast loss (eq. 8)
+    "ground": True,
+}
+"""The randomised training conditions of the robust shipped policy (``formation-env train --recipe robust``)."""
+RECIPES = {"nominal": {}, "robust": ROBUST_ENV_OPTIONS}
 
 
 @dataclass
@@ -76,6 +88,9 @@ class TrainConfig:
         checkpoint_every, eval_every: in timesteps; eval_episodes: episodes per evaluation (PD leader unless
             ``leader`` is nmpc).
         threads: torch threads (1 on a shared 2-core machine).
+        env_options: options of the training env (``formation_env.EnvConfig``: noise, loss, the robustness conditions
+            of ``formation_env.disturbances`` ...), also used by the evaluations during training. ``ROBUST_ENV_OPTIONS``
+            is the randomised recipe (``formation-env train --recipe robust``).
     """
 
     scenario: str = "paper-2"
@@ -113,6 +128,7 @@ class TrainConfig:
     eval_every: int = 200_000
     eval_episodes: int = 8
     threads: int = 1
+    env_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("timesteps", "n_envs", "n_workers", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
@@ -122,6 +138,15 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {value!r}")
         if isinstance(self.bc_samples, bool) or not isinstance(self.bc_samples, int) or self.bc_samples < 0:
             raise ValueError(f"TrainConfig.bc_samples must be an integer >= 0, got {self.bc_samples!r}")
+        if not isinstance(self.env_options, dict):
+            raise ValueError(f"TrainConfig.env_options must be a dict of env options, got {self.env_options!r}")
+        try:
+            EnvConfig.from_options(self.env_options)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"TrainConfig.env_options: {exc}") from exc
+        if self.env_options.get("failure_follower"):
+            raise ValueError("TrainConfig.env_options: failure_follower is not supported for training (a failed "
+                             "follower's slot cannot reset on its own)")
 
     def reward(self) -> TrainReward:
         return TrainReward(env_clip=self.env_clip, alive_bonus=self.alive_bonus, formation_l1=self.formation_l1,
@@ -242,7 +267,7 @@ def _make_venv(cfg: TrainConfig, seed: int):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     kwargs = dict(n_envs=cfg.n_envs, leader=cfg.leader, features=cfg.features, reward=cfg.reward(),
-                  max_cycles=cfg.max_cycles, seed=seed)
+                  max_cycles=cfg.max_cycles, seed=seed, env_options=dict(cfg.env_options))
     if cfg.n_workers > 1:
         inner = SubprocSharedFollowerVecEnv(cfg.scenario, n_workers=cfg.n_workers, **kwargs)
     else:
@@ -294,7 +319,7 @@ def _callbacks(cfg: TrainConfig, out: Path):
             self.next_ckpt = 0
             self.next_eval = 0
             self.best = math.inf
-            self.eval_env = formation_env.parallel_env(cfg.scenario, max_cycles=cfg.max_cycles)
+            self.eval_env = formation_env.parallel_env(cfg.scenario, max_cycles=cfg.max_cycles, **cfg.env_options)
             self.eval_leader = make_fixed_policies(cfg.leader, self.eval_env)
             self.start = time.time()
 
@@ -390,7 +415,7 @@ def collect_demonstrations(cfg: TrainConfig, n_samples: int, seed: int) -> tuple
     """Follower (features, PD action, discounted training return) from PD-flown episodes with perturbed actions."""
     import formation_env
 
-    env = formation_env.parallel_env(cfg.scenario, max_cycles=cfg.max_cycles)
+    env = formation_env.parallel_env(cfg.scenario, max_cycles=cfg.max_cycles, **cfg.env_options)
     followers = env.possible_agents[1:]
     features = FollowerFeatures(env.observation_layout(followers[0]), cfg.features)
     pd = make_fixed_policies("pd", env)
