@@ -2,8 +2,10 @@
 
 ``formation-env evaluate --controllers nmpc,ppo:PATH,pd --scenario paper-2 --episodes 20 --seed 0 --out DIR``
 
-Every controller (the follower policy; ``nmpc``, ``pd``, ``ppo`` = the shipped policy, ``ppo:PATH`` = a saved
-policy or a training run folder) flies with every requested leader (``--leaders nmpc,pd``) on episodes with seeds
+Every controller (the follower policy, a name of the controller registry ``baselines.controllers``: ``nmpc``,
+``pd``, ``hover``, ``ppo`` = the shipped policy, ``ppo:PATH`` = a saved policy or a training run folder,
+``ppo-robust`` = the shipped robust policy, or any controller registered there) flies with every requested leader
+(``--leaders nmpc,pd``, the registry's controllers that can lead) on episodes with seeds
 ``seed .. seed + episodes - 1``: the same initial conditions for everyone. Episodes are recorded with
 ``baselines.rollout.run_episode`` and measured from the env's infos, never from a training reward.
 
@@ -35,36 +37,42 @@ from typing import Any
 import numpy as np
 
 import formation_env
+from baselines import controllers
 from baselines.rollout import FORMATION_THRESHOLD, Trajectory, run_episode
 from formation_env.rewards import input_error
 
-CONTROLLERS = ("nmpc", "pd", "ppo", "ppo:PATH", "hover")
 FINAL_FRACTION = 0.25
 
 
 @dataclass
 class ControllerSpec:
-    """A follower controller named on the command line: ``kind`` in nmpc / pd / ppo / hover, ``path`` for ppo."""
+    """A follower controller named on the command line: ``kind`` a name of the controller registry
+    (``baselines.controllers``: nmpc, pd, hover, ppo, ppo-robust ...), ``path`` for one that takes a path (ppo)."""
 
     kind: str
     path: str | None = None
 
     @property
+    def entry(self) -> controllers.Controller:
+        """The registry entry of ``kind``."""
+        return controllers.get(self.kind)
+
+    @property
     def label(self) -> str:
-        if self.kind != "ppo":
-            return self.kind
-        if self.path in (None, "shipped"):
-            return "ppo"
-        parts = Path(self.path).parts
-        return "ppo:" + "/".join(parts[-2:])  # e.g. ppo:my_run/best_policy.zip
+        return self.entry.label(self.path)
 
     @classmethod
     def parse(cls, text: str) -> ControllerSpec:
         kind, _, path = text.strip().partition(":")
-        if kind not in ("nmpc", "pd", "ppo", "hover"):
-            raise ValueError(f"unknown controller {text!r}; valid: {', '.join(CONTROLLERS)}")
-        if path and kind != "ppo":
-            raise ValueError(f"controller {kind!r} takes no path (got {text!r})")
+        kind, path = kind.strip(), path.strip()
+        try:
+            entry = controllers.get(kind)
+        except ValueError:
+            raise ValueError(f"unknown controller {text.strip()!r}; valid: {controllers.valid_names()}") from None
+        if path and entry.path == "none":
+            raise ValueError(f"controller {kind!r} takes no path (got {text.strip()!r})")
+        if not path and entry.path == "required":
+            raise ValueError(f"controller {kind!r} needs a path: {kind}:PATH (got {text.strip()!r})")
         return cls(kind, path or None)
 
 
@@ -77,53 +85,54 @@ def parse_controllers(text: str | Sequence[str]) -> list[ControllerSpec]:
     return specs
 
 
+def parse_leaders(leaders: str | Sequence[str] | None) -> list[str]:
+    """``"nmpc,pd"`` (or a list) -> leader names, each checked against the registry's leading controllers;
+    ``None``: nmpc and pd when the NMPC imports, else pd."""
+    if leaders is None:
+        return ["nmpc", "pd"] if nmpc_available() else ["pd"]
+    names = [s.strip() for s in (leaders.split(",") if isinstance(leaders, str) else leaders) if s.strip()]
+    if not names:
+        raise ValueError(f"no leaders given; valid: {', '.join(controllers.leader_names())}")
+    for name in names:
+        controllers.get_leader(name)  # raises "unknown leader ..., valid: ..."
+    return names
+
+
+def check_available(specs: Sequence[ControllerSpec], leaders: Sequence[str]) -> None:
+    """``RuntimeError`` naming the first controller or leader that cannot be built here, and why."""
+    for what, entry in [*(("leader", controllers.get(n)) for n in leaders), *(("controller", s.entry) for s in specs)]:
+        problem = entry.problem()
+        if problem is not None:
+            raise RuntimeError(f"{what} {entry.name!r} cannot be built here: {problem}")
+
+
 def nmpc_available() -> bool:
     """Whether ``baselines.nmpc.make_policies`` imports (casadi and the NMPC package present)."""
-    try:
-        from baselines.nmpc import make_policies  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def _nmpc_policies(env: Any, **kwargs: Any) -> dict[str, Any]:
-    try:
-        from baselines.nmpc import make_policies
-    except ImportError as exc:
-        raise RuntimeError(f"controller/leader 'nmpc' needs the NMPC baseline (baselines.nmpc.make_policies), "
-                           f"which does not import here: {exc}. Install the 'nmpc' extra "
-                           "(pip install 'formation-env[nmpc]') or drop 'nmpc'.") from exc
-    return make_policies(env, **kwargs)
+    return controllers.get("nmpc").problem() is None
 
 
 def make_policies(env: Any, controller: ControllerSpec, leader: str, nmpc_kwargs: dict | None = None
                   ) -> dict[str, Any]:
-    """Policies for every agent of ``env``: ``controller`` for the followers, ``leader`` for the leader."""
-    from baselines.pd import make_pd_policies
-    from baselines.ppo.adapters import HoverPolicy
+    """Policies for every agent of ``env``: ``controller`` for the followers, ``leader`` for the leader (unless the
+    controller brings its own, ``Controller.own_leader``)."""
+    kwargs = {"nmpc": nmpc_kwargs} if nmpc_kwargs else None
+    return controllers.make_policies(controller.kind, env, controller.path, leader, kwargs)
 
-    cache: dict[str, dict[str, Any]] = {}
 
-    def family(kind: str) -> dict[str, Any]:
-        if kind not in cache:
-            if kind == "pd":
-                cache[kind] = make_pd_policies(env)
-            elif kind == "nmpc":
-                cache[kind] = _nmpc_policies(env, **(nmpc_kwargs or {}))
-            elif kind == "hover":
-                cache[kind] = {a: HoverPolicy() for a in env.possible_agents}
-            else:
-                raise ValueError(f"unknown leader {kind!r}; valid: nmpc, pd, hover")
-        return cache[kind]
+def leader_label(controller: ControllerSpec, leader: str) -> str:
+    """The leader column of a row: ``leader``, or the controller's label if it flies its own leader."""
+    return controller.label if controller.entry.own_leader else leader
 
-    if controller.kind == "ppo":
-        from baselines.ppo.policy import make_ppo_policies
 
-        policies = make_ppo_policies(env, controller.path, leader=lambda e: family(leader))
-    else:
-        policies = {a: p for a, p in family(controller.kind).items() if a != "leader"}
-        policies["leader"] = family(leader)["leader"]
-    return policies
+def fly(env: Any, policies: dict[str, Any], seeds: Sequence[int], progress: Callable[[int], None] | None = None
+        ) -> tuple[list[Trajectory], list[EpisodeMetrics]]:
+    """Fly ``policies`` in ``env`` once per seed (``run_episode``) and measure each episode (``episode_metrics``)."""
+    trajs, metrics = [], []
+    for s in seeds:
+        traj = run_episode(env, policies, seed=s, progress=progress)
+        trajs.append(traj)
+        metrics.append(episode_metrics(traj, env, s))
+    return trajs, metrics
 
 
 @dataclass
@@ -239,25 +248,22 @@ def evaluate(
         scenario: scenario name or ``Scenario``.
         episodes: episodes per controller and leader (seeds ``seed .. seed + episodes - 1``).
         max_cycles: episode length (default: the scenario's, 800 steps = 40 s).
-        leaders: ``"nmpc,pd"`` etc.; default both when the NMPC imports, else ``pd``.
+        leaders: ``"nmpc,pd"`` etc. (the registry's leading controllers); default both when the NMPC imports,
+            else ``pd``.
         env_options: options of ``formation_env.parallel_env`` (noise, message loss ...).
         nmpc_kwargs: passed to ``baselines.nmpc.make_policies``.
     """
     specs = parse_controllers(controllers)
-    if leaders is None:
-        leader_list = ["nmpc", "pd"] if nmpc_available() else ["pd"]
-    else:
-        leader_list = [s.strip() for s in (leaders.split(",") if isinstance(leaders, str) else leaders) if s.strip()]
-    for leader in leader_list:
-        if leader not in ("nmpc", "pd", "hover"):
-            raise ValueError(f"unknown leader {leader!r}; valid: nmpc, pd, hover")
-    if ("nmpc" in leader_list or any(s.kind == "nmpc" for s in specs)) and not nmpc_available():
-        _nmpc_policies(None)  # raises the explanatory error
+    leader_list = parse_leaders(leaders)
+    check_available(specs, leader_list)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if out is not None:
         check_writable(Path(out))  # before flying a single episode
     seeds = [seed + i for i in range(episodes)]
+    # a controller that flies its own leader flies once, not once per requested leader
+    runs = [(leader, spec) for i, leader in enumerate(leader_list) for spec in specs
+            if i == 0 or not spec.entry.own_leader]
     rows: list[dict] = []
     all_metrics: dict[tuple[str, str], list[EpisodeMetrics]] = {}
     all_trajs: dict[tuple[str, str], list[Trajectory]] = {}
@@ -266,27 +272,23 @@ def evaluate(
         from tqdm import tqdm
 
         n_steps = formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {})).max_cycles
-        bar = tqdm(total=len(specs) * len(leader_list) * episodes * n_steps, unit="step", desc="evaluate")
-    for leader in leader_list:
-        for spec in specs:
-            env = formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {}))
-            policies = make_policies(env, spec, leader, nmpc_kwargs)
-            trajs, metrics = [], []
-            for s in seeds:
-                traj = run_episode(env, policies, seed=s, progress=bar.update if bar is not None else None)
-                trajs.append(traj)
-                metrics.append(episode_metrics(traj, env, s))
-            key = (spec.label, leader)
-            while key in all_trajs:  # the same controller named twice
-                key = (key[0] + "'", leader)
-            all_trajs[key], all_metrics[key] = trajs, metrics
-            row = {"controller": key[0], "leader": leader, **summarise(metrics)}
-            rows.append(row)
-            if log is not None:
-                log(f"{key[0]:>12s} | leader {leader:4s} | reached {row['reached_pct']:5.1f} % | "
-                    f"final RMS {row['final_rms_cm']:6.2f} cm | ttf {row['time_to_formation_s']:5.2f} s | "
-                    f"compute {row['follower_compute_ms']:.3f} ms")
-            env.close()
+        bar = tqdm(total=len(runs) * episodes * n_steps, unit="step", desc="evaluate")
+    for leader, spec in runs:
+        env = formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {}))
+        policies = make_policies(env, spec, leader, nmpc_kwargs)
+        trajs, metrics = fly(env, policies, seeds, progress=bar.update if bar is not None else None)
+        lead = leader_label(spec, leader)
+        key = (spec.label, lead)
+        while key in all_trajs:  # the same controller named twice
+            key = (key[0] + "'", lead)
+        all_trajs[key], all_metrics[key] = trajs, metrics
+        row = {"controller": key[0], "leader": lead, **summarise(metrics)}
+        rows.append(row)
+        if log is not None:
+            log(f"{key[0]:>12s} | leader {lead:4s} | reached {row['reached_pct']:5.1f} % | "
+                f"final RMS {row['final_rms_cm']:6.2f} cm | ttf {row['time_to_formation_s']:5.2f} s | "
+                f"compute {row['follower_compute_ms']:.3f} ms")
+        env.close()
     if bar is not None:
         bar.close()
     files: dict[str, Path] = {}

@@ -31,44 +31,38 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 import formation_env
+from baselines import controllers
+from baselines.controllers import HoverPolicy  # noqa: F401  (re-exported)
 from baselines.ppo.features import FollowerFeatures
 
 Policy = Callable[[np.ndarray], np.ndarray]
 PolicyFactory = Callable[[Any], dict[str, Policy]]
-FIXED_POLICIES = ("pd", "nmpc", "hover")
 
 
-class HoverPolicy:
-    """Always the hover action (0). Cheap and deterministic; the leader then stays where it starts."""
+def __getattr__(name: str) -> Any:
+    if name == "FIXED_POLICIES":  # computed on access, so a controller registered later is included
+        return fixed_policy_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-    last_stats: dict = {}
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.zeros(4, dtype=np.float32)
-
-    def reset(self) -> None:
-        pass
+def fixed_policy_names() -> tuple[str, ...]:
+    """``FIXED_POLICIES``: the names usable as fixed policies (leader, other followers): the controller registry's
+    controllers that can lead (``baselines.controllers.leader_names()``: nmpc, pd, hover, and any registered)."""
+    return tuple(controllers.leader_names())
 
 
 def make_fixed_policies(kind: str | PolicyFactory, env: Any, **kwargs: Any) -> dict[str, Policy]:
-    """Policies for every agent of ``env``: ``"pd"`` (``baselines.pd``), ``"nmpc"`` (``baselines.nmpc``),
-    ``"hover"``, or a factory ``env -> dict[agent, policy]``."""
+    """Policies for every agent of ``env``: a name of ``FIXED_POLICIES`` (``"pd"`` = ``baselines.pd``, ``"nmpc"`` =
+    ``baselines.nmpc``, ``"hover"``, or any leading controller of ``baselines.controllers``), or a factory
+    ``env -> dict[agent, policy]``."""
     if callable(kind):
         return kind(env)
-    if kind == "hover":
-        return {a: HoverPolicy() for a in env.possible_agents}
-    if kind == "pd":
-        from baselines.pd import make_pd_policies
-
-        return make_pd_policies(env, **kwargs)
-    if kind == "nmpc":
-        try:
-            from baselines.nmpc import make_policies
-        except ImportError as exc:  # pragma: no cover - depends on the optional NMPC package
-            raise RuntimeError(f"the NMPC baseline is not available ({exc}); install the 'nmpc' extra "
-                               "(pip install 'formation-env[nmpc]') or use 'pd'") from exc
-        return make_policies(env, **kwargs)
-    raise ValueError(f"unknown fixed policy {kind!r}; valid: {list(FIXED_POLICIES)} or a factory env -> policies")
+    try:
+        entry = controllers.get_leader(kind)
+    except ValueError:
+        raise ValueError(f"unknown fixed policy {kind!r}; valid: {list(fixed_policy_names())} or a factory "
+                         "env -> policies") from None
+    return entry.family(env, **kwargs)
 
 
 def _reset_policy(policy: Any) -> None:
@@ -121,15 +115,9 @@ def batched_leader(kind: str | PolicyFactory, scenario: Any, n_formations: int, 
                    env_options: dict | None, **kwargs: Any) -> BatchedLeader:
     """The fixed leader of ``n_formations`` formations as one batched policy (see ``BatchedLeader``)."""
     probe = formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {}))
-    if kind == "hover":
-        return BatchedLeader(_hover_rows, [])
-    if kind == "pd":
-        return BatchedLeader(make_fixed_policies("pd", probe, **kwargs)["leader"].batch, [])
+    if not callable(kind) and kind in controllers.leader_names() and controllers.get(kind).batchable:
+        return BatchedLeader(make_fixed_policies(kind, probe, **kwargs)["leader"].batch, [])
     return BatchedLeader(None, [make_fixed_policies(kind, probe, **kwargs)["leader"] for _ in range(n_formations)])
-
-
-def _hover_rows(obs: np.ndarray) -> np.ndarray:
-    return np.zeros((obs.shape[0], 4), dtype=np.float32)
 
 
 class BatchedLeader:

@@ -7,6 +7,7 @@ from dataclasses import fields
 
 import click
 
+from baselines import controllers
 from baselines.cli_options import check_scenario
 from baselines.ppo.train import TrainConfig
 
@@ -74,8 +75,8 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
 
 @click.command("evaluate")
 @click.option("--controllers", default="nmpc,ppo,pd", show_default=True,
-              help="Comma-separated follower controllers: nmpc, pd, ppo (the shipped policy), ppo:PATH (a policy "
-                   "zip or a run folder), hover.")
+              help="Comma-separated follower controllers of the registry (baselines.controllers): "
+                   f"{controllers.valid_names()} (ppo: the shipped policy; ppo:PATH: a policy zip or a run folder).")
 @click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
 @click.option("--episodes", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Episodes use seeds seed .. seed+episodes-1.")
@@ -83,7 +84,8 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
 @click.option("--max-cycles", type=click.IntRange(min=1), default=None,
               help="Episode length (default: the scenario's).")
 @click.option("--leaders", default=None,
-              help="Comma-separated leaders (nmpc, pd); default: nmpc,pd when the NMPC is available, else pd.")
+              help=f"Comma-separated leaders ({', '.join(controllers.leader_names())}); default: nmpc,pd when the "
+                   "NMPC is available, else pd.")
 @click.option("--no-plots", is_flag=True, help="Write the tables only.")
 @click.option("--progress/--no-progress", default=True, show_default=True)
 def evaluate_command(controllers, scenario, episodes, seed, out, max_cycles, leaders, no_plots, progress):
