@@ -197,15 +197,15 @@ def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solver
 @click.option("--conditions", default=None,
               help="--suite: comma-separated condition names (default: all of the suite).")
 @click.option("--quick", is_flag=True,
-              help="--suite: the quick size (3 episodes of 400 steps unless --episodes / --max-cycles say otherwise).")
+              help="--suite: the quick size (2 episodes of 300 steps unless --episodes / --max-cycles say otherwise).")
 @click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
 @click.option("--episodes", type=click.IntRange(min=1), default=None,
-              help="Episodes per controller (and condition); default 20 (--suite --quick: 3).")
+              help="Episodes per controller (and condition); default 20 (--suite --quick: 2).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Episodes use seeds seed .. seed+episodes-1.")
 @click.option("--out", "out", default=None, type=click.Path(file_okay=False),
               help="Output folder (default: evaluation; with --suite: suite).")
 @click.option("--max-cycles", type=click.IntRange(min=1), default=None,
-              help="Episode length (default: the scenario's; --suite --quick: 400).")
+              help="Episode length (default: the scenario's; --suite --quick: 300).")
 @click.option("--leaders", default=None,
               help=f"Comma-separated leaders ({', '.join(controllers.leader_names())}); default: nmpc,pd when the "
                    "NMPC is available, else pd; with --suite: nmpc.")

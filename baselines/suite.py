@@ -54,10 +54,10 @@ SUITES = ("robustness",)
 DEFAULT_CONTROLLERS = "nmpc,ppo,ppo-robust,pd"
 DEFAULT_LEADERS = "nmpc"
 DEFAULT_EPISODES = 20
-QUICK_EPISODES = 3
-QUICK_MAX_CYCLES = 400
-"""``--quick``: 3 episodes of 400 steps (20 s, so the follower failure at 10 s and the thrust loss at 10 s happen,
-and the last quarter the final RMS is taken over, 5 s, comes after them)."""
+QUICK_EPISODES = 2
+QUICK_MAX_CYCLES = 300
+"""``--quick``: 2 episodes of 300 steps (15 s, so the follower failure at 10 s and the thrust loss at 10 s happen,
+and the last quarter the final RMS is taken over, 3.75 s, comes after them)."""
 COMMON_OPTIONS: dict[str, Any] = {"ground": True}
 """Env options of every condition: a ground plane at z = 0 (reaching it is a crash)."""
 
@@ -118,7 +118,8 @@ ROBUSTNESS_CONDITIONS: tuple[Condition, ...] = (
               "0.3 m/s, followers displaced up to 0.5 m from their slots",
               "a hand launch or a start from a previous manoeuvre, not the paper's level start at rest"),
     Condition("random-path", {"reference_path": "random"},
-              "a random smooth reference velocity within v_max per episode instead of eq. 19",
+              "a random smooth horizontal reference velocity per episode (formation_env.paths.RandomSmoothPath, "
+              "speed at most 0.8 v_max) instead of eq. 19",
               "leader paths beyond the one the paper (and the training) flew"),
 )
 SUITE_CONDITIONS: dict[str, tuple[Condition, ...]] = {"robustness": ROBUSTNESS_CONDITIONS}
@@ -236,9 +237,9 @@ def run_suite(
             ``nmpc,ppo,ppo-robust,pd``, of which those that cannot be built here are skipped with a warning.
         conditions: condition names (``"nominal,wind"`` or a list); None = all of the suite.
         scenario: built-in scenario name.
-        episodes: episodes per condition and controller (seeds ``seed .. seed + episodes - 1``); None: 20, or 3
+        episodes: episodes per condition and controller (seeds ``seed .. seed + episodes - 1``); None: 20, or 2
             with ``quick``.
-        max_cycles: episode length [steps]; None: the scenario's (800 = 40 s), or 400 with ``quick``.
+        max_cycles: episode length [steps]; None: the scenario's (800 = 40 s), or 300 with ``quick``.
         leaders: the leader(s) every controller flies with (default the NMPC).
         quick: the ``--quick`` size (see ``QUICK_EPISODES``, ``QUICK_MAX_CYCLES``); said in ``suite.md``.
         nmpc_kwargs: passed to ``baselines.nmpc.make_policies`` wherever the NMPC flies.
@@ -442,22 +443,24 @@ def write_suite(out: Path, rows: Sequence[dict], metrics: dict[tuple[str, str, s
     return files
 
 
-def heatmap_grid(rows: Sequence[dict], leader: str) -> tuple[list[str], list[str], np.ndarray, np.ndarray]:
-    """``(controllers, conditions, reached % (n_ctrl, n_cond), final RMS cm)`` of one leader's rows (NaN: no row)."""
+def heatmap_grid(rows: Sequence[dict], leader: str
+                 ) -> tuple[list[str], list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """``(controllers, conditions, reached % (n_ctrl, n_cond), final RMS cm, crashes)`` of one leader's rows (NaN:
+    no row)."""
     picked = [r for r in rows if r["leader"] == leader]
     ctrls = list(dict.fromkeys(r["controller"] for r in picked))
     conds = list(dict.fromkeys(r["condition"] for r in picked))
     reached = np.full((len(ctrls), len(conds)), np.nan)
-    rms = np.full_like(reached, np.nan)
+    rms, crashes = np.full_like(reached, np.nan), np.full_like(reached, np.nan)
     for r in picked:
         i, j = ctrls.index(r["controller"]), conds.index(r["condition"])
-        reached[i, j], rms[i, j] = r["reached_pct"], r["final_rms_cm"]
-    return ctrls, conds, reached, rms
+        reached[i, j], rms[i, j], crashes[i, j] = r["reached_pct"], r["final_rms_cm"], r["crashes"]
+    return ctrls, conds, reached, rms, crashes
 
 
 def plot_heatmap(rows: Sequence[dict], path: Path) -> Path:
     """Controllers x conditions, one panel per leader: colour = episodes reaching the formation [%], text = that
-    share and the final RMS error [cm] (``-`` when every episode crashed)."""
+    share, the final RMS error [cm] (``-`` when every episode crashed) and the crashed episodes, if any."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -469,17 +472,19 @@ def plot_heatmap(rows: Sequence[dict], path: Path) -> Path:
     fig, axes = plt.subplots(len(leaders), 1, figsize=(width, sum(0.7 * len(g[0]) + 1.6 for g in grids)),
                              squeeze=False)
     image = None
-    for ax, leader, (ctrls, conds, reached, rms) in zip(axes[:, 0], leaders, grids):
+    for ax, leader, (ctrls, conds, reached, rms, crashes) in zip(axes[:, 0], leaders, grids):
         image = ax.imshow(np.ma.masked_invalid(reached), cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
         for i in range(len(ctrls)):
             for j in range(len(conds)):
                 if np.isnan(reached[i, j]):
                     continue
                 text = f"{reached[i, j]:.0f} %\n" + (f"{rms[i, j]:.2f} cm" if np.isfinite(rms[i, j]) else "-")
+                if crashes[i, j] > 0:
+                    text += f"\n{crashes[i, j]:.0f} crashed"
                 ax.text(j, i, text, ha="center", va="center", fontsize=7.5)
         ax.set_xticks(range(len(conds)), conds, rotation=35, ha="right")
         ax.set_yticks(range(len(ctrls)), ctrls)
-        ax.set_title(f"Episodes reaching the formation (colour, text: % and final RMS error); leader: {leader}",
+        ax.set_title(f"Episodes reaching the formation (colour; text: %, final RMS error, crashes); leader: {leader}",
                      fontsize=9)
     fig.colorbar(image, ax=axes[:, 0].tolist(), label="reached formation [% episodes]", shrink=0.8)
     fig.savefig(path, dpi=120, bbox_inches="tight")

@@ -175,12 +175,15 @@ def test_cli_suite_entry(tmp_path):
 
 
 def test_heatmap_grid_places_every_row():
-    rows = [{"condition": c, "controller": k, "leader": "nmpc", "reached_pct": float(i), "final_rms_cm": i / 10}
-            for i, (c, k) in enumerate([("a", "x"), ("b", "x"), ("a", "y")])]
-    ctrls, conds, reached, rms = su.heatmap_grid(rows, "nmpc")
+    rows = [{"condition": c, "controller": k, "leader": "nmpc", "reached_pct": float(i), "final_rms_cm": i / 10,
+             "crashes": 3 - i} for i, (c, k) in enumerate([("a", "x"), ("b", "x"), ("a", "y")])]
+    rows.append({**rows[0], "leader": "pd", "reached_pct": 50.0})
+    ctrls, conds, reached, rms, crashes = su.heatmap_grid(rows, "nmpc")
     assert ctrls == ["x", "y"] and conds == ["a", "b"]
     np.testing.assert_array_equal(reached, [[0.0, 1.0], [2.0, np.nan]])
     np.testing.assert_array_equal(rms, [[0.0, 0.1], [0.2, np.nan]])
+    np.testing.assert_array_equal(crashes, [[3, 2], [1, np.nan]])
+    assert su.heatmap_grid(rows, "pd")[2].tolist() == [[50.0]]
 
 
 def test_readme_condition_table_matches_the_code():
@@ -190,3 +193,21 @@ def test_readme_condition_table_matches_the_code():
     section = readme[readme.index("## Robustness suite"):]
     for c in su.ROBUSTNESS_CONDITIONS:
         assert f"| `{c.name}` | {su._format_options(c.options)} | {c.summary} | {c.rationale} |" in section, c.name
+
+
+def test_condition_texts_keep_the_markdown_table_intact():
+    for c in su.ROBUSTNESS_CONDITIONS:
+        for text in (c.name, c.summary, c.rationale, su._format_options(c.options)):
+            assert "|" not in text and "\n" not in text, (c.name, text)
+
+
+def test_a_failed_follower_is_out_of_the_team_in_the_suite_figures():
+    # follower 1 stops at 10 s; the PD team (PD leader) holds the formation without it
+    res = su.run_suite(controllers="pd", conditions="nominal,failure", episodes=1, max_cycles=240, leaders="pd",
+                       out=None, log=None)
+    nominal, failure = res.rows
+    assert failure["condition"] == "failure" and failure["crashes"] == 0
+    (m,) = res.episodes[("failure", "pd", "pd")]
+    assert m.steps == 240 and m.termination_reason == ""  # the team went on to the time limit
+    assert nominal["reached_pct"] == 100.0 and failure["reached_pct"] == 100.0  # the fallen follower is not counted
+    assert failure["connected_pct"] == 100.0 and np.isfinite(failure["final_rms_cm"])
