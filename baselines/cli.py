@@ -262,9 +262,15 @@ def _suite(suite: str, controllers: str | None, conditions: str | None, quick: b
                            log=lambda m: click.echo(m, err=True), command=command)
     except (ValueError, RuntimeError, OSError) as exc:
         raise click.ClickException(str(exc)) from exc
-    click.echo(result.files["suite_md"].read_text())
+    if "suite_md" in result.files:
+        click.echo(result.files["suite_md"].read_text())
     for name, path in result.files.items():
         click.echo(f"{name}: {path}")
+    if result.interrupted:
+        click.echo("suite interrupted: " + ("the results above are partial" if result.rows
+                                            else "no condition x controller row was complete, nothing written"),
+                   err=True)
+        raise click.exceptions.Exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

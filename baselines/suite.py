@@ -169,13 +169,16 @@ def select_conditions(text: str | Sequence[str] | None, suite: str = "robustness
 @dataclass
 class SuiteResult:
     """Rows (``condition``, ``controller``, ``leader`` and the ``summarise`` figures), per-episode metrics keyed by
-    (condition, controller, leader), the controllers skipped (label -> reason) and the files written."""
+    (condition, controller, leader), the controllers skipped (label -> reason), the files written, the wall time
+    [s], and whether a Ctrl-C stopped the suite early (then the rows are the complete ones, and ``suite.md`` says
+    that the table is partial; no file is written when no row is complete)."""
 
     rows: list[dict]
     episodes: dict[tuple[str, str, str], list[EpisodeMetrics]]
     skipped: dict[str, str]
     files: dict[str, Path]
     seconds: float = 0.0
+    interrupted: bool = False
 
 
 def resolve_size(quick: bool, episodes: int | None, max_cycles: int | None) -> tuple[int, int | None]:
@@ -271,6 +274,7 @@ def run_suite(
         bar = tqdm(total=total, unit="step", desc=f"suite {suite}")
     rows: list[dict] = []
     all_metrics: dict[tuple[str, str, str], list[EpisodeMetrics]] = {}
+    interrupted = False
     try:
         for condition in chosen:
             env = envs[condition.name]
@@ -291,22 +295,29 @@ def run_suite(
                 if log is not None:
                     _log_row(log, row, bar)
             env.close()
+    except KeyboardInterrupt:  # keep the rows that are complete, say that the table is partial
+        interrupted = True
+        if log is not None:
+            log(f"suite interrupted: {len(rows)} of {len(chosen) * len(runs)} rows complete")
     finally:
         if bar is not None:
             bar.close()
     seconds = time.perf_counter() - started
     files: dict[str, Path] = {}
-    if out is not None:
+    if out is not None and rows:
         header = suite_header(suite, chosen, specs, leader_list, scenario, episodes, seed, max_cycles, quick,
                               skipped, command or _command(suite, controllers, conditions, scenario, episodes, seed,
                                                            max_cycles, leaders, quick, out), seconds)
+        if interrupted:
+            header += (f"\n\n**Interrupted**: {len(rows)} of {len(chosen) * len(runs)} rows (condition x controller) "
+                       "complete; the table below is partial.")
         try:
             files = write_suite(Path(out), rows, all_metrics, header, plots=plots, log=log)
         except OSError as exc:  # keep the results: print the table, then say what failed
             if log is not None:
                 log(suite_table(rows))
             raise OSError(f"could not write the suite results to {out} ({exc}); the table is printed above") from exc
-    return SuiteResult(rows, all_metrics, skipped, files, seconds)
+    return SuiteResult(rows, all_metrics, skipped, files, seconds, interrupted)
 
 
 def _log_row(log: Callable[[str], None], row: dict, bar: Any) -> None:

@@ -211,3 +211,28 @@ def test_a_failed_follower_is_out_of_the_team_in_the_suite_figures():
     assert m.steps == 240 and m.termination_reason == ""  # the team went on to the time limit
     assert nominal["reached_pct"] == 100.0 and failure["reached_pct"] == 100.0  # the fallen follower is not counted
     assert failure["connected_pct"] == 100.0 and np.isfinite(failure["final_rms_cm"])
+
+
+def test_an_interrupt_keeps_the_complete_rows_and_says_the_table_is_partial(tmp_path, monkeypatch):
+    real, calls = su.fly, []
+
+    def fly_then_interrupt(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:  # the third row's episode
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(su, "fly", fly_then_interrupt)
+    out = tmp_path / "partial"
+    res = CliRunner().invoke(cli_main, ["evaluate", "--suite", "robustness", "--conditions", "nominal,loss",
+                                        "--controllers", "pd,hover", "--leaders", "pd", "--episodes", "1",
+                                        "--max-cycles", "10", "--out", str(out), "--no-progress", "--no-plots"])
+    assert res.exit_code == 130, res.output
+    assert [(r["condition"], r["controller"]) for r in _rows(out / "suite.csv")] == [("nominal", "pd"),
+                                                                                      ("nominal", "hover")]
+    assert "**Interrupted**: 2 of 4 rows" in (out / "suite.md").read_text()
+    calls.clear()
+    monkeypatch.setattr(su, "fly", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    res = su.run_suite(controllers="pd", conditions="nominal", episodes=1, max_cycles=5, leaders="pd",
+                       out=tmp_path / "none", log=None)
+    assert res.interrupted and res.rows == [] and res.files == {} and not (tmp_path / "none" / "suite.md").exists()
