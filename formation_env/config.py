@@ -40,6 +40,8 @@ class EnvConfig:
         mass_scale: true mass of every quad = ``mass_scale`` x nominal (1 = nominal).
         airframe_spread: s in [0, 0.5]: per episode and quad, mass, each inertia entry, the thrust gain and the torque
             gain are multiplied by independent draws from U[1 - s, 1 + s] (0 = off).
+        airframe_leader: apply ``mass_scale`` and ``airframe_spread`` to the leader too (default); False keeps the
+            leader nominal, so that only the followers' airframes differ from the model.
         wind_force: constant inertial force on every quad [N] (3 numbers).
         wind_gust_std: stationary standard deviation of an Ornstein-Uhlenbeck gust force, per quad and axis [N].
         wind_gust_tau: correlation time of the gusts [s].
@@ -66,6 +68,7 @@ class EnvConfig:
     cost_weights: CostWeights = field(default_factory=CostWeights)
     mass_scale: float = 1.0
     airframe_spread: float = 0.0
+    airframe_leader: bool = True
     wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     wind_gust_std: float = 0.0
     wind_gust_tau: float = 2.0

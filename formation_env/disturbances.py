@@ -30,7 +30,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from formation_env.validation import check_int, check_real
+from formation_env.validation import check_bool, check_int, check_real
 
 MAX_AIRFRAME_SPREAD = 0.5
 
@@ -41,6 +41,7 @@ class Disturbances:
 
     mass_scale: float = 1.0
     airframe_spread: float = 0.0
+    airframe_leader: bool = True
     wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     wind_gust_std: float = 0.0
     wind_gust_tau: float = 2.0
@@ -64,6 +65,7 @@ class Disturbances:
             "failure_follower": check_int("option failure_follower", self.failure_follower, minimum=0),
             "failure_time": check_real("option failure_time", self.failure_time, low=0.0),
         }
+        checked["airframe_leader"] = check_bool("option airframe_leader", self.airframe_leader)
         force = self.wind_force
         if isinstance(force, (str, bytes)) or np.ndim(force) != 1 or len(force) != 3:
             raise ValueError(f"option wind_force must be 3 numbers [N] (x, y, z), got {force!r}")
@@ -126,15 +128,17 @@ class Disturbances:
     def draw_airframe(self, nominal_rows: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """True parameter rows ``[mass, Jxx, Jyy, Jzz, gravity]`` (n, 5) and gains ``[g_T, g_tau]`` (n, 2) of one
         formation's n quads: mass x ``mass_scale``, and with a spread s, mass, each inertia entry and both gains each
-        x U[1 - s, 1 + s] (drawn from ``rng`` in the order mass, Jxx, Jyy, Jzz, g_T, g_tau per quad)."""
+        x U[1 - s, 1 + s] (drawn from ``rng`` in the order mass, Jxx, Jyy, Jzz, g_T, g_tau per quad). Without
+        ``airframe_leader`` row 0, the leader, stays nominal (its draws are made all the same)."""
         rows = nominal_rows.copy()
-        rows[:, 0] *= self.mass_scale
+        first = 0 if self.airframe_leader else 1
+        rows[first:, 0] *= self.mass_scale
         gains = np.ones((len(rows), 2))
         s = self.airframe_spread
         if s > 0.0:
             factors = rng.uniform(1.0 - s, 1.0 + s, (len(rows), 6))
-            rows[:, 0:4] *= factors[:, 0:4]
-            gains *= factors[:, 4:6]
+            rows[first:, 0:4] *= factors[first:, 0:4]
+            gains[first:] *= factors[first:, 4:6]
         return rows, gains
 
     def draw_gusts(self, n_agents: int, rng: np.random.Generator) -> np.ndarray:

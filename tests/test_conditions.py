@@ -42,6 +42,7 @@ def _fly(steps: int = 40, seed: int = 0, actions=None, **options):
     ({"failure_follower": 1.5}, "failure_follower"),
     ({"failure_time": -1.0}, "failure_time"),
     ({"ground": "yes"}, "ground"),
+    ({"airframe_leader": 1}, "airframe_leader"),
     ({"random_start": "yes"}, "random_start"),
     ({"reference_path": "zigzag"}, "reference_path"),
 ])
@@ -91,6 +92,13 @@ def test_airframe_spread_is_seeded_and_per_quad():
     masses = env_a._world._param_rows[:, 0]
     assert len(set(masses.round(12))) == 3 and np.all(np.abs(masses / NOMINAL.mass - 1.0) <= 0.2)
     assert np.ptp(a[-1, :, 2]) > 1e-3  # different masses: the quads sink or climb apart under the same command
+
+
+def test_airframe_leader_false_keeps_the_leader_nominal():
+    env, states = _fly(steps=20, mass_scale=1.2, airframe_spread=0.1, airframe_leader=False)
+    assert np.array_equal(env._world._param_rows[0], NOMINAL.packed())
+    assert np.all(env._world._param_rows[1:, 0] != NOMINAL.mass)
+    assert states[-1, 0, 2] == pytest.approx(1.0, abs=1e-9) and np.all(states[-1, 1:, 2] < 0.9)
 
 
 def test_wind_moves_a_hovering_quad_downwind():

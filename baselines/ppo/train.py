@@ -52,8 +52,9 @@ from formation_env.config import EnvConfig
 CHECKPOINT_RE = re.compile(r"ppo_(\d+)\.zip$")
 
 ROBUST_ENV_OPTIONS = {
-    "airframe_spread": 0.2,  # mass, inertia, thrust and torque gains each within +-20 % per episode and quad
-    "wind_gust_std": 0.03,  # [N] Ornstein-Uhlenbeck gusts, about 4.5 % of the weight (0.68 kg)
+    "airframe_spread": 0.1,  # followers' mass, inertia, thrust and torque gains each within +-10 % per episode
+    "airframe_leader": False,  # the PD leader of training has no integral action: a mismatched one sinks
+    "wind_gust_std": 0.02,  # [N] Ornstein-Uhlenbeck gusts, about 3 % of the weight (0.68 kg)
     "wind_gust_tau": 2.0,  # [s]
     "random_start": True,  # yaw up to 180 deg, tilt up to 20 deg, speed up to 0.3 m/s, displaced within r
     "message_loss": 0.3,  # broadcast loss (eq. 8)
