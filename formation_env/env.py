@@ -210,17 +210,22 @@ class FormationParallelEnv(ParallelEnv):
         truncated = (not terminated) and self._k >= self.max_cycles
         terminations = dict.fromkeys(live, terminated)
         truncations = dict.fromkeys(live, truncated)
-        failed = [a for a in live if self._world.failed_now[0, self.possible_agents.index(a)]]
-        for agent in failed:  # it leaves the team (formation_env.disturbances)
-            terminations[agent], truncations[agent] = True, False
-            infos[agent]["termination_reason"] = TERMINATION_CODES[FAILED_CODE]
-            rewards[agent] = 0.0  # its motors stopped: no stage cost (as in vector_env)
-        self.agents = [a for a in live if a not in failed]
+        if self._world.plant.failure_follower and self._world.failed_now[0].any():
+            self._leave_team(live, rewards, terminations, truncations, infos)
         if terminated or truncated:
             self.agents = []
         if self.render_mode == "human":
             self._render_human()
         return observations, rewards, terminations, truncations, infos
+
+    def _leave_team(self, live: list[str], rewards: dict, terminations: dict, truncations: dict, infos: dict) -> None:
+        """The followers that failed in this step (option ``failure_follower``) are terminated and leave ``agents``."""
+        failed = [a for a in live if self._world.failed_now[0, self.possible_agents.index(a)]]
+        for agent in failed:
+            terminations[agent], truncations[agent] = True, False
+            infos[agent]["termination_reason"] = TERMINATION_CODES[FAILED_CODE]
+            rewards[agent] = 0.0  # its motors stopped: no stage cost (as in vector_env)
+        self.agents = [a for a in live if a not in failed]
 
     def _outputs(self, clipped: np.ndarray, live: list[str] | None = None):
         """Observations, rewards and infos of the world's last step or reset, as PettingZoo dicts (of the agents

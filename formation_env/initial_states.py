@@ -69,7 +69,8 @@ class RandomStart:
         max_displacement: [m].
         radius_fraction: in (0, 1].
         min_pair_distance: [m].
-        leader_position: [m].
+        leader_position: [m]; 2 m up (the paper's start is at 1 m), so that with the option ``ground`` a follower
+            displaced 0.5 m down and starting at 0.3 m/s downwards still has 1.5 m to recover in.
         max_tries: rejection-sampling budget of the positions (ValueError beyond it).
     """
 
@@ -79,7 +80,7 @@ class RandomStart:
     max_displacement: float = 0.5
     radius_fraction: float = 0.9
     min_pair_distance: float = 0.5
-    leader_position: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    leader_position: tuple[float, float, float] = (0.0, 0.0, 2.0)
     max_tries: int = 1000
 
     def __post_init__(self) -> None:

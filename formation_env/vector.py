@@ -106,6 +106,7 @@ class FormationVectorEnv:
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._seed = seed
         self._started = False
+        self._all_active: np.ndarray | None = None  # the constant team infos without failures
         self.closed = False
 
     # ------------------------------------------------------------------ helpers
@@ -198,8 +199,18 @@ class FormationVectorEnv:
             "leader_formation_error": leader[:, 1], "leader_velocity_error": leader[:, 2],
             "leader_attitude_error": leader[:, 3], "leader_speed": leader[:, 4], "leader_speed_violation": leader[:, 5],
             "leader_action_clipped": clipped[:, 0], "termination_reason": self.world.reason,
-            "active": self.world.active[:, 1:].copy(), "failed": self.world.failed_now[:, 1:].copy(),
+            **self._team_infos(),
         }
+
+    def _team_infos(self) -> dict[str, np.ndarray]:
+        """``active`` / ``failed`` (E, M): copies with the option ``failure_follower``, else constant read-only ones."""
+        if self.world.plant.failure_follower:
+            return {"active": self.world.active[:, 1:].copy(), "failed": self.world.failed_now[:, 1:].copy()}
+        if self._all_active is None:
+            self._all_active = np.ones((self.num_envs, self.n_followers), dtype=bool)
+            self._none_failed = np.zeros((self.num_envs, self.n_followers), dtype=bool)
+            self._all_active.flags.writeable = self._none_failed.flags.writeable = False
+        return {"active": self._all_active, "failed": self._none_failed}
 
     def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """(E, M + 1, 4) float64 rows clipped into the box and the clipped flags (E, M + 1); raises ValueError."""
