@@ -63,7 +63,7 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
                           log_std_init=log_std_init, learning_rate=learning_rate,
                           lr_final_fraction=lr_final_fraction, target_kl=target_kl or None,
                           crash_penalty=crash_penalty, max_cycles=max_cycles, checkpoint_every=checkpoint_every,
-                          eval_every=eval_every, eval_episodes=eval_episodes, env_options=dict(RECIPES[recipe]))
+                          eval_every=eval_every, eval_episodes=eval_episodes, **RECIPES[recipe])
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
     try:

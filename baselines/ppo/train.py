@@ -61,7 +61,13 @@ ROBUST_ENV_OPTIONS = {
     "ground": True,
 }
 """The randomised training conditions of the robust shipped policy (``formation-env train --recipe robust``)."""
-RECIPES = {"nominal": {}, "robust": ROBUST_ENV_OPTIONS}
+RECIPES: dict[str, dict[str, Any]] = {
+    "nominal": {},
+    # alive bonus 2: from a random start a follower may be 1 m off its slot (training reward about -1 per step with
+    # the bonus of 1), and then crashing at once (-50) pays better than living: the first robust run learned that.
+    "robust": {"env_options": ROBUST_ENV_OPTIONS, "alive_bonus": 2.0},
+}
+"""``TrainConfig`` fields of each ``--recipe`` (the nominal recipe is the defaults)."""
 
 
 @dataclass
