@@ -115,7 +115,7 @@ ROBUSTNESS_CONDITIONS: tuple[Condition, ...] = (
               "a dead battery or motor; the figures are over the followers still in the team"),
     Condition("random-start", {"random_start": True},
               "random starts (formation_env.RandomStart defaults): yaw up to 180 deg, tilt up to 20 deg, speed up to "
-              "0.3 m/s, followers displaced up to 0.5 m from their slots",
+              "0.3 m/s, followers displaced up to 0.5 m from their slots, the leader at 2 m (not 1 m)",
               "a hand launch or a start from a previous manoeuvre, not the paper's level start at rest"),
     Condition("random-path", {"reference_path": "random"},
               "a random smooth horizontal reference velocity per episode (formation_env.paths.RandomSmoothPath, "
