@@ -51,8 +51,8 @@ class EnvConfig:
         failure_follower: 0 = none; i = follower_i's motors stop at ``failure_time`` [s]: it falls, leaves
             ``env.agents`` (terminated, ``termination_reason`` "failed") and the team goes on without it.
         ground: a ground plane at z = 0: a team quad that reaches it has crashed (termination reason "ground").
-        random_start: ``True`` or a ``RandomStart``: random yaw, tilt, velocity and displacement within r at every
-            reset (instead of the scenario's start).
+        random_start: ``True``, a ``RandomStart`` or a dict of its fields: random yaw, tilt, velocity and
+            displacement within r at every reset (instead of the scenario's start).
         reference_path: the leader's reference velocity: ``"scenario"`` (the scenario's, eq. 19 by default),
             ``"random"`` (a random smooth velocity within v_max per episode) or ``"turns"`` (constant speed with
             random turns), see ``formation_env.paths``.
@@ -85,6 +85,12 @@ class EnvConfig:
     def __post_init__(self) -> None:
         for name in ("include_position", "broadcast_position", "terminate_on_disconnect", "ground"):
             check_bool(f"option {name}", getattr(self, name))
+        if isinstance(self.random_start, Mapping):  # RandomStart fields, e.g. from a JSON config
+            try:
+                object.__setattr__(self, "random_start", RandomStart(**self.random_start))
+            except TypeError as exc:
+                raise TypeError(f"option random_start: {exc}; RandomStart fields: "
+                                f"{[f.name for f in fields(RandomStart)]}") from exc
         if not isinstance(self.random_start, RandomStart):
             check_bool("option random_start", self.random_start)
         if self.reference_path not in PATH_NAMES:

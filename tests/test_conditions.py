@@ -258,3 +258,25 @@ def test_training_adapter_rejects_a_failure():
 
     with pytest.raises(ValueError, match="failure_follower"):
         SharedFollowerVecEnv("paper-2", n_envs=1, env_options={"failure_follower": 1})
+
+
+def test_random_start_from_a_dict_of_fields():
+    env = formation_env.parallel_env("paper-2", random_start={"max_yaw_deg": 10.0, "max_speed": 0.0})
+    assert env.config.random_start == RandomStart(max_yaw_deg=10.0, max_speed=0.0)
+    with pytest.raises(TypeError, match="max_yaw"):
+        formation_env.parallel_env("paper-2", random_start={"max_yaw": 10.0})
+
+
+def test_robust_training_recipe_is_a_valid_config_and_round_trips():
+    pytest.importorskip("stable_baselines3")
+    from dataclasses import asdict
+
+    from baselines.ppo.train import RECIPES, TrainConfig
+
+    cfg = TrainConfig(**RECIPES["robust"])
+    assert cfg.env_options["random_start"] and cfg.alive_bonus == 2.0
+    assert TrainConfig.from_dict(asdict(cfg)) == cfg  # config.json of a run resumes with the same conditions
+    with pytest.raises(ValueError, match="unknown option"):
+        TrainConfig(env_options={"wind": 1.0})
+    with pytest.raises(ValueError, match="failure_follower"):
+        TrainConfig(env_options={"failure_follower": 1})

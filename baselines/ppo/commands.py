@@ -6,6 +6,7 @@ import sys
 from dataclasses import fields
 
 import click
+from click.core import ParameterSource
 
 from baselines import controllers
 from baselines.cli_options import check_scenario
@@ -56,14 +57,17 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
     """Train a parameter-shared PPO follower policy (TensorBoard logs, checkpoints, --resume)."""
     from baselines.ppo.train import RECIPES, train
 
+    options = dict(scenario=scenario, timesteps=timesteps, seed=seed, leader=leader, n_envs=n_envs,
+                   n_workers=n_workers, features=features, normalize_obs=normalize_obs, bc_samples=bc_samples,
+                   log_std_init=log_std_init, learning_rate=learning_rate, lr_final_fraction=lr_final_fraction,
+                   target_kl=target_kl or None, crash_penalty=crash_penalty, max_cycles=max_cycles,
+                   checkpoint_every=checkpoint_every, eval_every=eval_every, eval_episodes=eval_episodes)
+    ctx = click.get_current_context()
+    for name, value in RECIPES[recipe].items():  # the recipe's values, unless given on the command line
+        if name not in options or ctx.get_parameter_source(name) is not ParameterSource.COMMANDLINE:
+            options[name] = value
     try:
-        cfg = TrainConfig(scenario=scenario, timesteps=timesteps, seed=seed, leader=leader, n_envs=n_envs,
-                          n_workers=n_workers,
-                          features=features, normalize_obs=normalize_obs, bc_samples=bc_samples,
-                          log_std_init=log_std_init, learning_rate=learning_rate,
-                          lr_final_fraction=lr_final_fraction, target_kl=target_kl or None,
-                          crash_penalty=crash_penalty, max_cycles=max_cycles, checkpoint_every=checkpoint_every,
-                          eval_every=eval_every, eval_episodes=eval_episodes, **RECIPES[recipe])
+        cfg = TrainConfig(**options)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
     try:

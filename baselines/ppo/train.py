@@ -56,7 +56,9 @@ ROBUST_ENV_OPTIONS = {
     "airframe_leader": False,  # the PD leader of training has no integral action: a mismatched one sinks
     "wind_gust_std": 0.02,  # [N] Ornstein-Uhlenbeck gusts, about 3 % of the weight (0.68 kg)
     "wind_gust_tau": 2.0,  # [s]
-    "random_start": True,  # yaw up to 180 deg, tilt up to 20 deg, speed up to 0.3 m/s, displaced within r
+    # milder than the suite's random starts (yaw 180 deg, tilt 20 deg, 0.3 m/s): from a yaw of 180 deg a follower's
+    # body-frame slot (eq. 7) is across the leader, and 3M steps of PPO did not learn to survive that (the first run)
+    "random_start": {"max_yaw_deg": 45.0, "max_tilt_deg": 10.0, "max_speed": 0.15, "max_displacement": 0.4},
     "message_loss": 0.3,  # broadcast loss (eq. 8)
     "ground": True,
 }
@@ -65,7 +67,8 @@ RECIPES: dict[str, dict[str, Any]] = {
     "nominal": {},
     # alive bonus 2: from a random start a follower may be 1 m off its slot (training reward about -1 per step with
     # the bonus of 1), and then crashing at once (-50) pays better than living: the first robust run learned that.
-    "robust": {"env_options": ROBUST_ENV_OPTIONS, "alive_bonus": 2.0},
+    # and a behaviour-cloning warm start from the PD followers under the same conditions
+    "robust": {"env_options": ROBUST_ENV_OPTIONS, "alive_bonus": 2.0, "bc_samples": 200_000},
 }
 """``TrainConfig`` fields of each ``--recipe`` (the nominal recipe is the defaults)."""
 
