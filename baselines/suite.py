@@ -98,6 +98,10 @@ ROBUSTNESS_CONDITIONS: tuple[Condition, ...] = (
               "a multi-hop or heavily buffered link; 0.25 s is 2.5 cm of leader travel at v_max"),
     Condition("mass", {"mass_scale": 1.2}, "every quad 20 % heavier than the controllers' model (0.82 kg)",
               "a 136 g payload or a larger battery on a 0.68 kg airframe; hover needs 8.0 N of the 26.7 N maximum"),
+    Condition("mass-followers", {"mass_scale": 1.2, "airframe_leader": False},
+              "the followers 20 % heavier than the model, the leader nominal",
+              "the same payload on the followers only: under mass the NMPC leader itself sinks (it has no integral "
+              "action), and then every follower controller crashes with it"),
     Condition("airframe", {"airframe_spread": 0.1},
               "per episode and quad: mass, inertia, thrust and torque gains each x U[0.9, 1.1]",
               "build-to-build spread of frames, motors and batteries (+-10 %)"),
