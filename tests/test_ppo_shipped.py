@@ -64,3 +64,24 @@ def test_shipped_policy_acts_from_its_own_observation_only():
 
     env = formation_env.parallel_env("paper-2")
     check_acts_from_own_observation(env, make_ppo_policies(env, "shipped", leader="pd"), seed=3)
+
+
+def test_shipped_robust_policy_is_small_and_trained_with_the_robust_recipe():
+    from baselines.controllers import ROBUST_PPO_FILE
+    from baselines.ppo.train import RECIPES
+
+    assert ROBUST_PPO_FILE.exists() and ROBUST_PPO_FILE.stat().st_size < 5 * 1024 * 1024
+    meta = read_meta(ROBUST_PPO_FILE)
+    recipe = RECIPES["robust"]
+    assert meta["train_config"]["env_options"] == recipe["env_options"]
+    assert meta["train_config"]["alive_bonus"] == recipe["alive_bonus"]
+
+
+def test_shipped_robust_policy_holds_the_formation_under_its_training_conditions():
+    from baselines.controllers import ROBUST_PPO_FILE
+    from baselines.ppo.train import ROBUST_ENV_OPTIONS
+
+    env = formation_env.parallel_env("paper-2", max_cycles=300, **ROBUST_ENV_OPTIONS)
+    traj = run_episode(env, make_ppo_policies(env, str(ROBUST_PPO_FILE), leader="pd"), seed=123)
+    assert traj.termination_reason == ""
+    assert traj.final_rms_error(5.0) < 0.10
