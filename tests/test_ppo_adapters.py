@@ -195,3 +195,24 @@ def test_relative_features_from_local_observation():
         FollowerFeatures(layout, "bogus")
     with pytest.raises(ValueError, match="entries"):
         feats(np.zeros(3))
+
+
+def test_vecenv_reward_of_a_running_formation_when_another_one_ends():
+    """The shaped reward's formation-error term of a formation that goes on uses its own error of the step, not the
+    zero rows that ``final_info`` holds for the formations that did not end."""
+    from baselines.ppo.adapters import TrainReward
+
+    venv = SharedFollowerVecEnv("paper-2", n_envs=2, leader="hover", max_cycles=800, seed=0)
+    venv.reset()
+    roll = np.zeros((4, 4), np.float32)
+    roll[:2, 1] = 1.0  # formation 0 flips, formation 1 hovers on
+    for _ in range(50):
+        obs, rewards, dones, infos = venv.step(roll)
+        if dones.any():
+            break
+    assert dones[:2].all() and not dones[2:].any()
+    world = venv.venv.world
+    error = world.metrics[1, 1, 1:]  # formation 1's followers' formation error of this step (it was not reset)
+    expected = TrainReward().batch(-world.metrics[1, 0, 1:], error, np.zeros(2, dtype=bool))
+    assert error.min() > 0.01
+    np.testing.assert_allclose(rewards[2:], expected, rtol=1e-6)

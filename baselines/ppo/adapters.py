@@ -250,9 +250,11 @@ class SharedFollowerVecEnv(VecEnv):
         self._leader_obs = obs["leader"]
         feats = self._follower_features(obs["followers"])
         done = terminated | truncated
-        step_info = info.get("final_info", info)  # the infos of the step itself, before any autoreset
-        rewards = self.reward.batch(rew["followers"].reshape(-1), step_info["formation_error"].reshape(-1),
-                                    np.repeat(terminated, m))
+        error = info["formation_error"]  # of this step, except in the rows of formations reset at its end:
+        if done.any():  # there the step's own infos are in final_info (the other rows of final_info are zero)
+            error = np.where(done[:, None], info["final_info"]["formation_error"], error)
+            step_info = info["final_info"]
+        rewards = self.reward.batch(rew["followers"].reshape(-1), error.reshape(-1), np.repeat(terminated, m))
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         if done.any():
             ended = np.flatnonzero(done)
