@@ -1,5 +1,5 @@
 """The ``formation-env`` command line (click): ``demo``, ``paper``, ``bench env|nmpc``, ``train``, ``evaluate``
-(and ``evaluate --suite robustness``).
+(and ``evaluate --suite robustness``), ``rllib train|bench``.
 
 Subcommands that need optional extras import them when they run, so ``formation-env --help`` stays fast and
 works with the core install.
@@ -34,17 +34,17 @@ class LazyGroup(click.Group):
             try:
                 module = importlib.import_module(module_name)
             except ImportError as exc:
-                return _unavailable(cmd_name, exc)
+                return _unavailable(cmd_name, exc, extra="rllib" if cmd_name == "rllib" else "all")
             return getattr(module, attribute)
         return super().get_command(ctx, cmd_name)
 
 
-def _unavailable(name: str, exc: ImportError) -> click.Command:
+def _unavailable(name: str, exc: ImportError, extra: str = "all") -> click.Command:
     """A stand-in for a command whose optional dependency is missing: it says what to install."""
 
     def fail() -> None:
         raise click.ClickException(
-            f"'{name}' needs an optional dependency ({exc.name or exc}); pip install 'formation-env[all]'"
+            f"'{name}' needs an optional dependency ({exc.name or exc}); pip install 'formation-env[{extra}]'"
         )
 
     return click.Command(name, callback=fail, help=f"(unavailable: missing {exc.name or exc})",
@@ -56,6 +56,7 @@ def _unavailable(name: str, exc: ImportError) -> click.Command:
     lazy_commands={
         "train": "baselines.ppo.commands:train_command",
         "paper": "baselines.paper:paper_command",
+        "rllib": "baselines.rllib.commands:rllib_group",
     },
 )
 @click.version_option(package_name="formation-env")
