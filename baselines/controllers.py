@@ -21,6 +21,8 @@ Built-in entries:
 * ``pd``: the PD baseline (``baselines.pd``);
 * ``hover``: always the hover action (cheap, for tests and as a do-nothing reference);
 * ``ppo``: the shipped nominal PPO follower policy; ``ppo:PATH`` a saved policy zip or a training run folder;
+* ``rllib:PATH``: an RLlib checkpoint or run folder of ``formation-env rllib train`` (``baselines.rllib``, the
+  ``rllib`` extra), flying its learned leader or the fixed leader it was trained with;
 * ``ppo-robust``: the shipped robust PPO follower policy (``baselines/ppo/shipped/paper2_follower_ppo_robust.zip``,
   trained by ``formation-env train --recipe robust``).
 
@@ -305,6 +307,24 @@ def _make_ppo(env: Any, path: str | None, leader: LeaderFactory) -> dict[str, Po
     return _ppo_from(env, path, leader)
 
 
+def _rllib_missing() -> str | None:
+    if importlib.util.find_spec("ray") is None or importlib.util.find_spec("ray.rllib") is None:
+        return "Ray RLlib is not installed (pip install 'formation-env[rllib]')"
+    return None
+
+
+def _make_rllib(env: Any, path: str | None, leader: LeaderFactory) -> dict[str, Policy]:
+    """``baselines.rllib.policy.make_rllib_policies``: the checkpoint's learned leader, else the fixed leader it was
+    trained with (registered ``own_leader``: its rows are labelled by the checkpoint)."""
+    problem = _rllib_missing()
+    if problem is not None:
+        raise RuntimeError(f"the rllib controller needs {problem}")
+    from baselines.rllib.policy import make_rllib_policies, trained_leader
+
+    trained = trained_leader(path)
+    return make_rllib_policies(env, path, leader if trained == "learned" else leader_factory(trained))
+
+
 def _robust_missing() -> str | None:
     if not ROBUST_PPO_FILE.exists():
         return (f"the shipped robust PPO policy {ROBUST_PPO_FILE} is missing; train it with "
@@ -324,5 +344,8 @@ register("pd", family=_pd_family, batchable=True, description="the PD baseline (
 register("hover", family=_hover_family, batchable=True, description="always the hover action")
 register("ppo", _make_ppo, path="optional", missing=_ppo_missing,
          description="PPO followers: the shipped nominal policy, or ppo:PATH (a policy zip or a run folder)")
+register("rllib", _make_rllib, path="required", own_leader=True, missing=_rllib_missing,
+         description="RLlib PPO team: rllib:DIR, a checkpoint or run folder of `formation-env rllib train` (its "
+         "learned leader, or the fixed leader it was trained with)")
 register("ppo-robust", _make_ppo_robust, missing=_robust_missing,
          description=f"the shipped robust PPO follower policy ({ROBUST_PPO_FILE.name}, `{ROBUST_PPO_COMMAND}`)")

@@ -22,7 +22,10 @@ Table columns (one row per controller and leader), over the episodes:
   per-episode peak and its time [s] are in ``episodes.csv`` (``peak_speed``, ``peak_speed_time``);
 * ``effort``: mean over follower steps of ||e_u||^2, e_u = (u - u_hover) / u_scale (the input term of the reward);
 * ``compute``: wall time of one follower policy call [ms] (mean), and of the leader's;
-* ``crashes``: episodes that terminated (flip, collision) before the time limit.
+* ``crashes``: episodes that terminated (flip, collision) before the time limit;
+* ``leader e_vL``: the leader's tracking error ||v_hat_L - v_L|| of eq. 9 against eq. 19's reference, mean over the
+  steps [m/s] (the last column: it matters for a learned leader, ``rllib:DIR``; ``episodes.csv`` also has its mean
+  over the last quarter, ``leader_velocity_error_final``).
 """
 
 from __future__ import annotations
@@ -154,6 +157,8 @@ class EpisodeMetrics:
     effort: float
     follower_compute_ms: float
     leader_compute_ms: float
+    leader_velocity_error: float = float("nan")
+    leader_velocity_error_final: float = float("nan")
 
 
 def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float = FINAL_FRACTION
@@ -188,6 +193,9 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         effort=float(np.mean(np.asarray(effort).T[team[1:]])),
         follower_compute_ms=float(np.nanmean(traj.compute_time[:, 1:]) * 1e3),
         leader_compute_ms=float(np.mean(traj.compute_time[:, 0]) * 1e3),
+        leader_velocity_error=float(np.mean(traj.velocity_error[1:, 0])),
+        leader_velocity_error_final=float(np.mean(traj.velocity_error[1:, 0][traj.t[1:] >= traj.t[-1] - final_seconds
+                                                                               ])),
     )
 
 
@@ -213,6 +221,7 @@ def summarise(metrics: Sequence[EpisodeMetrics]) -> dict[str, float]:
         "effort": float(np.mean([m.effort for m in metrics])),
         "follower_compute_ms": float(np.mean([m.follower_compute_ms for m in metrics])),
         "leader_compute_ms": float(np.mean([m.leader_compute_ms for m in metrics])),
+        "leader_velocity_error": float(np.mean([m.leader_velocity_error for m in metrics])),
     }
 
 
@@ -338,6 +347,7 @@ COLUMNS = [
     ("effort", "control effort", "{:.2e}"),
     ("follower_compute_ms", "follower compute [ms/step]", "{:.4f}"),
     ("leader_compute_ms", "leader compute [ms/step]", "{:.4f}"),
+    ("leader_velocity_error", "leader e_vL [m/s]", "{:.4f}"),
 ]
 
 

@@ -12,6 +12,7 @@ runners and modules; ``minibatch_size`` rows of each module per SGD step (RLlib'
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -34,7 +35,11 @@ class RLlibTrainConfig:
         batch_size: agent steps per training iteration (summed over runners and modules).
         minibatch_size: rows of each module per SGD minibatch.
         num_epochs: SGD passes over each batch.
-        learning_rate, gamma, lambda_, clip_param, entropy_coeff, vf_clip_param, grad_clip: PPO's.
+        learning_rate, gamma, lambda_, clip_param, entropy_coeff, grad_clip: PPO's.
+        vf_clip_param: RLlib clips each sample's squared value error at this (its default 10 stops the value
+            function from learning returns of tens, the crash penalty's scale: the gradient of a clipped sample is
+            0), so it is off (inf) by default.
+        vf_loss_coeff: weight of the value loss (SB3's vf_coef 0.5).
         hidden: hidden layer sizes of the policy and value MLPs.
         log_std_init: initial log std of the actions (``FormationPPOModule``).
         max_cycles: training episode length in steps (None: the scenario's, 800).
@@ -56,7 +61,8 @@ class RLlibTrainConfig:
     lambda_: float = 0.95
     clip_param: float = 0.2
     entropy_coeff: float = 0.0
-    vf_clip_param: float = 100.0
+    vf_clip_param: float = math.inf
+    vf_loss_coeff: float = 0.5
     grad_clip: float = 0.5
     hidden: tuple[int, ...] = (64, 64)
     log_std_init: float = -2.0
@@ -157,6 +163,7 @@ def build_ppo_config(cfg: RLlibTrainConfig, env: Any = None, env_config: dict | 
         .training(train_batch_size_per_learner=fragment * runners, minibatch_size=cfg.minibatch_size,
                   num_epochs=cfg.num_epochs, lr=cfg.learning_rate, gamma=cfg.gamma, lambda_=cfg.lambda_,
                   clip_param=cfg.clip_param, entropy_coeff=cfg.entropy_coeff, vf_clip_param=cfg.vf_clip_param,
+                  vf_loss_coeff=cfg.vf_loss_coeff,
                   grad_clip=cfg.grad_clip, use_kl_loss=False)
         .learners(num_learners=0)
         .callbacks(FormationMetricsCallback)

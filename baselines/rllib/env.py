@@ -24,8 +24,9 @@ that controller (PD: one compiled call over the B leaders) and only followers ar
 The world resets a finished formation in the same step (``vector_env``'s ``SAME_STEP`` mode). Its agents get
 ``terminated`` (a crash) or ``truncated`` (the time limit) with their final observation, and the formation's next
 episode enters the same step under new agent IDs (n + 1), so no formation step is lost and every transition is
-exactly ``vector_env``'s. After ``horizon`` steps, or once B formation episodes have ended in it (RLlib keeps every
-finished agent of an episode until the episode ends, and its per-step cost grows with them), the env ends the
+exactly ``vector_env``'s. After ``horizon`` steps, or once ``max_restarts`` (B) formation episodes have ended in
+it (RLlib keeps every finished agent of an episode until the episode ends, and its per-step cost grows with them),
+the env ends the
 RLlib episode (``"__all__"`` truncated: the ongoing formation episodes are bootstrapped there with the value
 function, as at the cut at the end of every ``sample()``), and the next ``reset()`` without a seed continues the
 world where it is under fresh IDs; a ``reset(seed=S)`` resets every formation (formation e with
@@ -71,12 +72,13 @@ class FormationMultiAgentEnv(MultiAgentEnv):
             scenario's), ``horizon`` (steps per RLlib episode; default ``max_cycles``), ``seed`` (None),
             ``reward`` (``TrainReward`` fields as a dict), ``leader_velocity_l1`` (``LEADER_VELOCITY_L1``),
             ``env_options`` (options of ``formation_env.vector_env``), ``parallel`` (False: step the formations on the
-            runner's own thread; True: numba's threads for B >= 32). Unknown keys are rejected. On an env
+            runner's own thread; True: numba's threads for B >= 32), ``max_restarts`` (formation episodes that may
+            end in one RLlib episode; default B). Unknown keys are rejected. On an env
             runner with index w (RLlib's ``worker_index``), the default seed is ``seed + w * B``.
     """
 
     KEYS = ("scenario", "num_formations", "leader", "max_cycles", "horizon", "seed", "reward",
-            "leader_velocity_l1", "env_options", "parallel")
+            "leader_velocity_l1", "env_options", "parallel", "max_restarts")
 
     def __init__(self, config: dict | None = None) -> None:
         super().__init__()
@@ -102,6 +104,7 @@ class FormationMultiAgentEnv(MultiAgentEnv):
         self.horizon = int(config.get("horizon") or self.venv.max_cycles)
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        self.max_restarts = int(config.get("max_restarts") or b)
         self.reward = TrainReward(**dict(config.get("reward") or {}))
         self.leader_velocity_l1 = float(config.get("leader_velocity_l1", LEADER_VELOCITY_L1))
         self.learned_leader = self.leader_kind == "learned"
@@ -206,7 +209,7 @@ class FormationMultiAgentEnv(MultiAgentEnv):
         self._accumulate(env_rew, step_info, ended, terminated)
         self._t += 1
         self._restarts += ended.size
-        all_done = self._t >= self.horizon or self._restarts >= self.num_formations
+        all_done = self._t >= self.horizon or self._restarts >= self.max_restarts
         rows = np.arange(self.num_formations)
         obs = self._agent_obs(step_raw, rows)
         rew = {a: float(rewards[e, r]) for e in range(self.num_formations)

@@ -10,7 +10,6 @@ expects. A checkpoint that learned the leader flies its own leader and says so (
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections.abc import Callable
@@ -25,6 +24,7 @@ from baselines.rllib.features import FollowerFeatures, LeaderFeatures
 
 logger = logging.getLogger(__name__)
 SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
+LEARNED_LEADER = "learned"
 
 _ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "Tanh": np.tanh,
@@ -144,10 +144,11 @@ def make_rllib_policies(env: Any, path: str | Path | None = None,
     return policies
 
 
-def learned_leader(path: str | Path | None) -> bool:
-    """Whether the checkpoint at ``path`` holds a leader module (read from its marker, no module loaded)."""
-    marker = json.loads((resolve_rllib_path(path) / "formation_checkpoint.json").read_text())
-    return LEADER_MODULE in marker.get("modules", [])
+def trained_leader(path: str | Path | None) -> str:
+    """The leader a checkpoint was trained with: ``"learned"`` (it holds a leader module), ``"pd"`` or ``"nmpc"``
+    (read from its marker; no module is loaded)."""
+    marker = read_marker(resolve_rllib_path(path))
+    return LEARNED_LEADER if LEADER_MODULE in marker.get("modules", []) else str(marker.get("leader"))
 
 
 def _check_size(actor: NumpyModuleActor, size: int, role: str, path: Any) -> None:
@@ -157,4 +158,3 @@ def _check_size(actor: NumpyModuleActor, size: int, role: str, path: Any) -> Non
                          f"{role} features have {size} (another scenario or env options?)")
 
 
-LEARNED_LEADER = "learned"
