@@ -23,7 +23,7 @@ pytest.importorskip("ray.rllib")
 
 import formation_env  # noqa: E402
 from baselines.ppo.adapters import TrainReward  # noqa: E402
-from baselines.rllib.env import FormationMultiAgentEnv, policy_mapping_fn  # noqa: E402
+from baselines.rllib.env import LEADER_VELOCITY_CAP, FormationMultiAgentEnv, policy_mapping_fn  # noqa: E402
 from baselines.rllib.features import FollowerFeatures, LeaderFeatures  # noqa: E402
 
 B, MAX_CYCLES, SEED = 3, 10, 7
@@ -67,7 +67,7 @@ def test_env_matches_parallel_env_across_autoresets():
                 name = agent.split("/")[1]
                 expected = reward(r[name], info[name]["formation_error"], te[name])
                 if name == "leader":
-                    expected -= l1 * info[name]["velocity_error"]
+                    expected -= l1 * min(info[name]["velocity_error"], LEADER_VELOCITY_CAP)
                     assert np.array_equal(obs[agent], lead_f(o[name]))  # the final observation
                 else:
                     assert np.array_equal(obs[agent], foll_f(o[name]))

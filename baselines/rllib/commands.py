@@ -53,9 +53,11 @@ def rllib_group() -> None:
 @click.option("--seed", type=int, default=_DEFAULTS["seed"], show_default=True)
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=_DEFAULTS["checkpoint_every"],
               show_default=True, help="Iterations between checkpoints (the last one is always saved).")
+@click.option("--time-limit", type=click.FloatRange(min=0.0, min_open=True), default=None,
+              help="Stop (with a checkpoint) once this call has trained this many minutes of wall time.")
 @click.pass_context
 def train_command(ctx: click.Context, iterations: int, out: Path, address: str | None, resume: bool,
-                  **options) -> None:
+                  time_limit: float | None, **options) -> None:
     """Train PPO on RLlib: progress lines, metrics.csv, checkpoints in --out/checkpoints, --resume."""
     from baselines.rllib.checkpoints import CheckpointError, load_run_config
     from baselines.rllib.train import train
@@ -70,7 +72,8 @@ def train_command(ctx: click.Context, iterations: int, out: Path, address: str |
     except (ValueError, CheckpointError) as exc:
         raise click.UsageError(str(exc)) from exc
     try:
-        result = train(cfg, out, iterations, resume=resume, address=address, log=click.echo)
+        result = train(cfg, out, iterations, resume=resume, address=address, log=click.echo,
+                       time_limit_s=None if time_limit is None else 60.0 * time_limit)
     except (CheckpointError, ValueError, OSError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(f"checkpoint: {result.checkpoint}")

@@ -18,7 +18,9 @@ that controller (PD: one compiled call over the B leaders) and only followers ar
   (minus the stage cost of eq. 12 / eq. 17) clipped at ``-env_clip``, plus the alive bonus, minus
   ``formation_l1`` x the agent's formation error (a follower: its ||e|| of eq. 9b; the leader: the followers'
   RMS, its ``formation_error`` info), minus the crash penalty on a real termination. The leader also pays
-  ``leader_velocity_l1`` x ||v_hat_L - v_L|| [s/m] (its eq. 19 tracking error), times ``TrainReward.scale``.
+  ``leader_velocity_l1`` x min(||v_hat_L - v_L||, ``LEADER_VELOCITY_CAP``) [s/m] (its eq. 19 tracking error,
+  capped so that a falling leader's large error never makes a step cost more than the alive bonus pays, which
+  would make crashing early the cheapest way out), times ``TrainReward.scale``.
 
 ## Episode ends and autoreset
 The world resets a finished formation in the same step (``vector_env``'s ``SAME_STEP`` mode). Its agents get
@@ -54,8 +56,10 @@ from baselines.rllib.features import FollowerFeatures, LeaderFeatures
 
 LEADER_MODULE, FOLLOWER_MODULE = "leader", "follower"
 LEADERS = ("learned", "pd", "nmpc")
-LEADER_VELOCITY_L1 = 10.0
-"""Default weight [s/m] of the learned leader's extra tracking term ||v_hat_L - v_L|| (eq. 19)."""
+LEADER_VELOCITY_L1 = 2.0
+"""Default weight [s/m] of the learned leader's extra tracking term min(||v_hat_L - v_L||, cap) (eq. 19)."""
+LEADER_VELOCITY_CAP = 0.25
+"""Cap [m/s] of the tracking error in that term (at most 0.5 per step with the default weight)."""
 
 
 def policy_mapping_fn(agent_id: str, episode: Any = None, **kwargs: Any) -> str:
@@ -237,7 +241,8 @@ class FormationMultiAgentEnv(MultiAgentEnv):
         if not self.learned_leader:
             return follower
         leader = self.reward.batch(env_rew["leader"], info["leader_formation_error"], terminated)
-        leader = leader - self.reward.scale * self.leader_velocity_l1 * info["leader_velocity_error"]
+        tracking = np.minimum(info["leader_velocity_error"], LEADER_VELOCITY_CAP)
+        leader = leader - self.reward.scale * self.leader_velocity_l1 * tracking
         return np.concatenate([leader[:, None].astype(np.float32), follower], axis=1)
 
     def _accumulate(self, env_rew: dict, info: dict, ended: np.ndarray, terminated: np.ndarray) -> None:

@@ -118,8 +118,10 @@ def progress_line(row: dict[str, float], total: int) -> str:
 
 
 def train(cfg: RLlibTrainConfig, out: str | Path, iterations: int, resume: bool = False,
-          address: str | None = None, log: Callable[[str], None] = print) -> TrainResult:
-    """Train until the run in ``out`` has ``iterations`` iterations (module docstring)."""
+          address: str | None = None, log: Callable[[str], None] = print, time_limit_s: float | None = None
+          ) -> TrainResult:
+    """Train until the run in ``out`` has ``iterations`` iterations (module docstring), or until this call has
+    used ``time_limit_s`` seconds of wall time (then it checkpoints and stops after the current iteration)."""
     out = Path(out)
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
@@ -181,8 +183,12 @@ def train(cfg: RLlibTrainConfig, out: str | Path, iterations: int, resume: bool 
                 writer.writerow(row)
                 fh.flush()
                 log(progress_line(row, iterations))
-                if iteration % cfg.checkpoint_every == 0 or iteration == iterations:
+                out_of_time = time_limit_s is not None and time.perf_counter() - wall0 >= time_limit_s
+                if iteration % cfg.checkpoint_every == 0 or iteration == iterations or out_of_time:
                     last = checkpoint()
+                if out_of_time and iteration < iterations:
+                    log(f"time limit of {time_limit_s:.0f} s reached after {iteration} iterations")
+                    break
     except KeyboardInterrupt:
         interrupted = True
         if iteration > start_iteration:
