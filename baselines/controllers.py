@@ -344,8 +344,8 @@ register("pd", family=_pd_family, batchable=True, description="the PD baseline (
 register("hover", family=_hover_family, batchable=True, description="always the hover action")
 register("ppo", _make_ppo, path="optional", missing=_ppo_missing,
          description="PPO followers: the shipped nominal policy, or ppo:PATH (a policy zip or a run folder)")
+register("ppo-robust", _make_ppo_robust, missing=_robust_missing,
+         description=f"the shipped robust PPO follower policy ({ROBUST_PPO_FILE.name}, `{ROBUST_PPO_COMMAND}`)")
 register("rllib", _make_rllib, path="required", own_leader=True, missing=_rllib_missing,
          description="RLlib PPO team: rllib:DIR, a checkpoint or run folder of `formation-env rllib train` (its "
          "learned leader, or the fixed leader it was trained with)")
-register("ppo-robust", _make_ppo_robust, missing=_robust_missing,
-         description=f"the shipped robust PPO follower policy ({ROBUST_PPO_FILE.name}, `{ROBUST_PPO_COMMAND}`)")
