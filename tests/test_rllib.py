@@ -283,3 +283,14 @@ def test_runner_bench_with_two_local_env_runners(ray_local):
     text = runners_bench("paper-2", formations=4, counts=(1, 2), agent_steps=600, echo=lambda m: None)
     rows = [line.split() for line in text.splitlines()[2:]]
     assert [r[0] for r in rows] == ["1", "2"] and all(float(r[1].replace(",", "")) > 0 for r in rows)
+
+
+def test_shipped_team_loads_and_flies():
+    """The shipped checkpoint (``rllib:shipped``) holds a learned leader and flies 40 steps without a crash."""
+    from baselines.rllib.policy import make_rllib_policies, trained_leader
+    from baselines.rollout import run_episode
+
+    assert trained_leader("shipped") == "learned"
+    env = formation_env.parallel_env("paper-2", max_cycles=40)
+    traj = run_episode(env, make_rllib_policies(env, "shipped"), seed=0)
+    assert traj.actions.shape == (40, 3, 4) and traj.termination_reason == ""
