@@ -275,7 +275,7 @@ def test_corrupt_and_incomplete_checkpoints(tiny_run, tmp_path, ray_local):
         make_rllib_policies(env, copy)
 
 
-@pytest.mark.slow  # about 40 s idle, 2 minutes on the shared machine: two algorithm builds with remote actors
+@pytest.mark.slow  # 28 s at load 1.7, about 2 minutes at load 5: two algorithm builds with remote actors
 def test_runner_bench_with_two_local_env_runners(ray_local):
     """A local Ray instance with 1 then 2 remote env runners samples (the speed-up is a benchmark, not asserted)."""
     from baselines.rllib.bench import runners_bench
