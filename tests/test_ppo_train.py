@@ -215,12 +215,17 @@ def test_a_second_ctrl_c_during_the_interrupt_checkpoint_waits_for_it(tmp_path, 
 
     monkeypatch.setattr(train_module, "save_policy", save_with_second_ctrl_c)
     run = tmp_path / "twice"
-    with pytest.raises(KeyboardInterrupt):
-        train(tiny_config(checkpoint_every=10_000, eval_every=10_000), run, progress_bar=False,
-              log=lambda *_: None, callbacks=[Interrupt()])
+    # Python's own Ctrl-C handler, also where SIGINT starts ignored (a shell's background job, e.g. `nohup ... &`)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            train(tiny_config(checkpoint_every=10_000, eval_every=10_000), run, progress_bar=False,
+                  log=lambda *_: None, callbacks=[Interrupt()])
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    finally:
+        signal.signal(signal.SIGINT, previous)
     ckpt = latest_checkpoint(run)
     assert ckpt is not None and policy_file_problem(ckpt) is None and 700 <= int(ckpt.stem.split("_")[1]) < 2048
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
 
 
 def test_train_rejects_non_positive_timesteps(tmp_path):
