@@ -157,57 +157,75 @@ def _derivative_batch(xi: np.ndarray, u: np.ndarray, p: np.ndarray, out: np.ndar
         _derivative_row(xi[i], u[i], p[i], out[i])
 
 
-@numba.njit(cache=True, fastmath=False)
-def _forced_derivative_row(y: np.ndarray, u: np.ndarray, p: np.ndarray, force: np.ndarray, row: int, forced: bool,
-                           out: np.ndarray) -> None:
-    """Eq. 1 for one agent plus, when ``forced``, the external inertial force ``force[row]`` [N] on the translational
-    dynamics (v' += F / m; wind, ``formation_env.disturbances``)."""
-    _derivative_row(y, u, p, out)
-    if forced:
-        for j in range(3):
-            out[3 + j] += force[row, j] / p[0]
+@numba.njit(cache=True, fastmath=False, inline="always")
+def _add_acceleration(k: np.ndarray, accel: np.ndarray) -> None:
+    """The external acceleration F / m on the velocity rows of a derivative (eq. 1a with a force)."""
+    k[3] += accel[0]
+    k[4] += accel[1]
+    k[5] += accel[2]
 
 
-@numba.njit(cache=True, fastmath=False)
-def _step_batch_forced(xi: np.ndarray, u: np.ndarray, p: np.ndarray, force: np.ndarray, dt: float, substeps: int,
-                       out: np.ndarray) -> None:
-    """ZOH over ``dt`` (eq. 2) with ``substeps`` RK4 substeps per row, then quaternion renormalisation; ``force``
-    (n, 3) [N] is an external inertial force per row held over ``dt``, or (0, 3) for none."""
-    forced = force.shape[0] > 0
-    h = dt / substeps
-    k1 = np.empty(STATE_DIM)
-    k2 = np.empty(STATE_DIM)
-    k3 = np.empty(STATE_DIM)
-    k4 = np.empty(STATE_DIM)
-    tmp = np.empty(STATE_DIM)
-    y = np.empty(STATE_DIM)
-    for i in range(xi.shape[0]):
-        for j in range(STATE_DIM):
-            y[j] = xi[i, j]
-        for _ in range(substeps):
-            _forced_derivative_row(y, u[i], p[i], force, i, forced, k1)
+def _rk4_source(forced: bool):
+    """The RK4 of eq. 2 over rows, written once; ``forced`` is a closure constant, so the unforced build has no
+    force code in its inner loop at all (a run-time branch there made the nominal step 1.7x slower)."""
+
+    def _rk4_rows(xi, u, p, force, dt, substeps, out):  # pragma: no cover - compiled
+        h = dt / substeps
+        k1 = np.empty(STATE_DIM)
+        k2 = np.empty(STATE_DIM)
+        k3 = np.empty(STATE_DIM)
+        k4 = np.empty(STATE_DIM)
+        tmp = np.empty(STATE_DIM)
+        y = np.empty(STATE_DIM)
+        accel = np.zeros(3)  # F / m of the row
+        for i in range(xi.shape[0]):
+            if forced:
+                for j in range(3):
+                    accel[j] = force[i, j] / p[i, 0]
             for j in range(STATE_DIM):
-                tmp[j] = y[j] + 0.5 * h * k1[j]
-            _forced_derivative_row(tmp, u[i], p[i], force, i, forced, k2)
+                y[j] = xi[i, j]
+            for _ in range(substeps):
+                _derivative_row(y, u[i], p[i], k1)
+                if forced:
+                    _add_acceleration(k1, accel)
+                for j in range(STATE_DIM):
+                    tmp[j] = y[j] + 0.5 * h * k1[j]
+                _derivative_row(tmp, u[i], p[i], k2)
+                if forced:
+                    _add_acceleration(k2, accel)
+                for j in range(STATE_DIM):
+                    tmp[j] = y[j] + 0.5 * h * k2[j]
+                _derivative_row(tmp, u[i], p[i], k3)
+                if forced:
+                    _add_acceleration(k3, accel)
+                for j in range(STATE_DIM):
+                    tmp[j] = y[j] + h * k3[j]
+                _derivative_row(tmp, u[i], p[i], k4)
+                if forced:
+                    _add_acceleration(k4, accel)
+                for j in range(STATE_DIM):
+                    y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            norm = np.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+            for j in range(6, 10):
+                y[j] /= norm
             for j in range(STATE_DIM):
-                tmp[j] = y[j] + 0.5 * h * k2[j]
-            _forced_derivative_row(tmp, u[i], p[i], force, i, forced, k3)
-            for j in range(STATE_DIM):
-                tmp[j] = y[j] + h * k3[j]
-            _forced_derivative_row(tmp, u[i], p[i], force, i, forced, k4)
-            for j in range(STATE_DIM):
-                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        norm = np.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
-        for j in range(6, 10):
-            y[j] /= norm
-        for j in range(STATE_DIM):
-            out[i, j] = y[j]
+                out[i, j] = y[j]
+
+    return _rk4_rows
+
+
+_step_batch_free = numba.njit(cache=True, fastmath=False)(_rk4_source(False))
+"""``_step_batch_free(xi, u, p, force, dt, substeps, out)``: eq. 2 (ZOH, RK4 substeps, unit quaternion after);
+``force`` is ignored."""
+_step_batch_forced = numba.njit(cache=True, fastmath=False)(_rk4_source(True))
+"""``_step_batch_forced(xi, u, p, force, dt, substeps, out)``: eq. 2 with ``force`` (n, 3) [N], an external inertial
+force per row held over ``dt`` (v' += F / m in eq. 1; wind, ``formation_env.disturbances``)."""
 
 
 @numba.njit(cache=True, fastmath=False)
 def _step_batch(xi: np.ndarray, u: np.ndarray, p: np.ndarray, dt: float, substeps: int, out: np.ndarray) -> None:
     """ZOH over ``dt`` (eq. 2) with ``substeps`` RK4 substeps per row, then quaternion renormalisation."""
-    _step_batch_forced(xi, u, p, np.zeros((0, 3)), dt, substeps, out)
+    _step_batch_free(xi, u, p, np.zeros((0, 3)), dt, substeps, out)
 
 
 @numba.njit(cache=True, fastmath=False)

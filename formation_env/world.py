@@ -295,10 +295,10 @@ class FormationWorld:
         parallel = self.parallel and self.n_formations >= PARALLEL_MIN_FORMATIONS
         if parallel:
             _prepare_threads()
-        kernel = _step_parallel if parallel else _step_serial
+        kernel = _STEP_KERNELS[parallel, self._plant_on]
         kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64),
                self._limit_rows, self._param_rows, self.scenario.delta, dynamics.RK4_SUBSTEPS, self.history,
-               self.head, got, self._comm.delay_steps, self._plant_on, self._applied, self._gain_rows,
+               self.head, got, self._comm.delay_steps, self._applied, self._gain_rows,
                self._lag_alpha, self._force_rows, self._true_u, *self._kernel_args(range_noise, bearing_noise))
 
     # ------------------------------------------------------------------ random draws (each formation's generator)
@@ -430,8 +430,8 @@ def _observe_source(parallel: bool):
     return _observe_rows
 
 
-def _step_source(parallel: bool):
-    def _step_rows(n_chunks, actions, limit_rows, param_rows, dt, substeps, history, head, got, delay, plant, applied,
+def _step_source(parallel: bool, plant: bool):
+    def _step_rows(n_chunks, actions, limit_rows, param_rows, dt, substeps, history, head, got, delay, applied,
                    gain_rows, lag_alpha, force_rows, true_u, states, k, table, table_start, horizon, chi_hat_FL,
                    cos_max_tilt, collision_distance, radius, bounds, undefined_codes, crash_penalty, range_noise,
                    bearing_noise, received, age, include_position, message_start, terminate_on_disconnect, u, u_hover,
@@ -439,14 +439,15 @@ def _step_source(parallel: bool):
                    ground):  # pragma: no cover - compiled
         """One control step of every formation, in ``n_chunks`` chunks of consecutive formations: eq. 4 and eq. 2 over
         the chunk's agent rows at once, then per formation the broadcast of eq. 8 and ``_observe_one``.
-        ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5). With
-        ``plant`` the true plant of ``formation_env.disturbances`` (lag, gains, faults, wind force) is integrated."""
+        ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5). The
+        build with ``plant`` integrates the true plant of ``formation_env.disturbances`` (lag, gains, faults, wind
+        force); ``plant`` is a closure constant, because a run-time branch to it made the nominal step 2x slower."""
         n_formations, n_agents = states.shape[0], states.shape[1]
         m = n_agents - 1
         flat_states = states.reshape(n_formations * n_agents, dynamics.STATE_DIM)
         flat_actions = actions.reshape(n_formations * n_agents, act.ACTION_DIM)
         flat_u = u.reshape(n_formations * n_agents, act.ACTION_DIM)
-        assert parallel in (True, False)  # the closure variable that tells the cache entries apart
+        assert parallel in (True, False) and plant in (True, False)  # closure constants: distinct cache entries
         for c in numba.prange(n_chunks):
             lo, hi = c * n_formations // n_chunks, (c + 1) * n_formations // n_chunks
             r0, r1 = lo * n_agents, hi * n_agents
@@ -486,8 +487,9 @@ def _step_source(parallel: bool):
 
 _observe_serial = _compile(_observe_source, False)
 _observe_parallel = _compile(_observe_source, True)
-_step_serial = _compile(_step_source, False)
-_step_parallel = _compile(_step_source, True)
+_STEP_KERNELS = {(parallel, plant): _compile(lambda p, plant=plant: _step_source(p, plant), parallel)
+                 for parallel in (False, True) for plant in (False, True)}
+"""The step kernel per (parallel, true plant on) (numba compiles each on its first call)."""
 
 
 _threads_prepared = False
