@@ -6,6 +6,10 @@ formation's normalised actions to inputs (eq. 4), integrates eq. 2, broadcasts w
 fills the observations, evaluates the stage costs (eqs. 9, 12, 17) and the termination checks, all in one compiled
 pass over the formations (``numba`` ``prange``: parallel when B is large enough to pay for the threads).
 
+With the robustness conditions of ``formation_env.disturbances`` on (model mismatch, wind, lag, faults, a failed
+follower), the step integrates the true plant instead, in its own compiled build; ``formation_env.paths`` gives each
+formation its own reference table.
+
 Nothing here is a second copy of the physics: the per-formation work calls the same kernels as the rest of the
 package (``dynamics._step_batch``, ``actions._action_to_input_rows``, ``sensing.relative_geometry`` /
 ``_measure_rows``, ``communication.transmit_row``, ``observations._fill_observations``, ``rewards.stage_costs``,
@@ -390,7 +394,7 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
     slot_errors(states, chi_hat_FL, active, metrics[7])
     if code == 0 and terminate_on_disconnect:
         for i in range(m):
-            if not visible[i]:
+            if active[i + 1] and not visible[i]:  # a failed follower has left the team, it is not lost
                 code = DISCONNECTED_CODE
                 break
     return code

@@ -172,6 +172,14 @@ def test_a_failed_follower_leaves_the_agents_and_the_team_goes_on(episode):
     assert infos["leader"]["connected"]  # ... and the rest of the team is connected
 
 
+def test_a_failed_follower_is_not_a_disconnection():
+    env = formation_env.parallel_env("paper-2", failure_follower=2, failure_time=0.1, terminate_on_disconnect=True)
+    env.reset(seed=0)
+    for _ in range(10):
+        _, _, terms, _, infos = env.step({a: np.zeros(4) for a in env.agents})
+    assert env.agents == ["leader", "follower_1"] and not any(terms.values())
+
+
 def test_the_ground_ends_a_falling_team():
     env, states = _fly(steps=100, mass_scale=1.3, ground=True)
     assert not env.agents and states[-1, :, 2].min() <= 0.0 and len(states) < 100
