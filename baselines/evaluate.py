@@ -351,13 +351,13 @@ COLUMNS = [
 ]
 
 
-def markdown_table(rows: Sequence[dict]) -> str:
-    """The rows as a Markdown table (columns ``COLUMNS``)."""
-    lines = ["| " + " | ".join(title for _, title, _ in COLUMNS) + " |",
-             "|" + "|".join("---" for _ in COLUMNS) + "|"]
+def markdown_table(rows: Sequence[dict], columns: Sequence[tuple[str, str, str]] = COLUMNS) -> str:
+    """The rows as a Markdown table (``columns``: (key, title, format) each; ``-`` for an undefined figure)."""
+    lines = ["| " + " | ".join(title for _, title, _ in columns) + " |",
+             "|" + "|".join("---" for _ in columns) + "|"]
     for row in rows:
         cells = []
-        for key, _, fmt in COLUMNS:
+        for key, _, fmt in columns:
             value = row[key]
             if isinstance(value, float) and not math.isfinite(value):
                 cells.append("-")

@@ -24,7 +24,6 @@ RMS error annotated; needs matplotlib, skipped with a note without it).
 from __future__ import annotations
 
 import csv
-import math
 import shlex
 import time
 from collections.abc import Callable, Sequence
@@ -44,6 +43,7 @@ from baselines.evaluate import (
     fly,
     leader_label,
     make_policies,
+    markdown_table,
     parse_controllers,
     parse_leaders,
     summarise,
@@ -403,18 +403,7 @@ SUITE_COLUMNS = [
 
 def suite_table(rows: Sequence[dict]) -> str:
     """The rows as a Markdown table (columns ``SUITE_COLUMNS``; ``-`` for an undefined figure)."""
-    lines = ["| " + " | ".join(title for _, title, _ in SUITE_COLUMNS) + " |",
-             "|" + "|".join("---" for _ in SUITE_COLUMNS) + "|"]
-    for row in rows:
-        cells = []
-        for key, _, fmt in SUITE_COLUMNS:
-            value = row[key]
-            if isinstance(value, float) and not math.isfinite(value):
-                cells.append("-")
-            else:
-                cells.append(fmt.format(int(value) if fmt == "{:d}" else value))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return markdown_table(rows, SUITE_COLUMNS)
 
 
 def _legend() -> str:

@@ -66,18 +66,19 @@ class EnvConfig:
     message_delay: int = 0
     terminate_on_disconnect: bool = False
     cost_weights: CostWeights = field(default_factory=CostWeights)
-    mass_scale: float = 1.0
-    airframe_spread: float = 0.0
-    airframe_leader: bool = True
-    wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    wind_gust_std: float = 0.0
-    wind_gust_tau: float = 2.0
-    motor_lag: float = 0.0
-    thrust_loss: float = 0.0
-    thrust_loss_follower: int = 1
-    thrust_loss_time: float = 10.0
-    failure_follower: int = 0
-    failure_time: float = 10.0
+    # the plant options: their defaults are defined once, in Disturbances
+    mass_scale: float = Disturbances.mass_scale
+    airframe_spread: float = Disturbances.airframe_spread
+    airframe_leader: bool = Disturbances.airframe_leader
+    wind_force: tuple[float, float, float] = Disturbances.wind_force
+    wind_gust_std: float = Disturbances.wind_gust_std
+    wind_gust_tau: float = Disturbances.wind_gust_tau
+    motor_lag: float = Disturbances.motor_lag
+    thrust_loss: float = Disturbances.thrust_loss
+    thrust_loss_follower: int = Disturbances.thrust_loss_follower
+    thrust_loss_time: float = Disturbances.thrust_loss_time
+    failure_follower: int = Disturbances.failure_follower
+    failure_time: float = Disturbances.failure_time
     ground: bool = False
     random_start: bool | RandomStart = False
     reference_path: str = "scenario"
