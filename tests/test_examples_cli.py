@@ -172,3 +172,16 @@ def test_cli_paper_short_run_writes_figures_and_table(tmp_path):
                  "fig5_paper-5_xy.png", "fig6_paper-5_leader_errors.png", "results.md"):
         assert (out / name).stat().st_size > 0, name
     assert (out / "results.md").read_text().strip() in result.output
+
+
+def test_robustness_conditions_example(tmp_path):
+    pytest.importorskip("casadi")
+    pytest.importorskip("stable_baselines3")
+    out = run_example("robustness_conditions.py", tmp_path)
+    rows = re.findall(r"^(.+?)\s+(nmpc|ppo-robust|pd)\s+reached (True|False)\s+final RMS\s+(\S+) cm\s+crashed (\S+)"
+                      r"\s+left the team: (.+)$", out, flags=re.M)
+    assert len(rows) == 12, out
+    for condition, _, _, _, _, left in rows:
+        assert (left == "['follower_1']") == condition.startswith("follower 1 fails"), (condition, left)
+    nominal = [r for r in rows if r[0].strip() == "nominal"]
+    assert all(r[2] == "True" and r[4] == "no" for r in nominal), nominal
