@@ -400,6 +400,13 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
     return code
 
 
+@numba.njit(cache=True, inline="always")
+def _reference_rows(table, b):  # pragma: no cover - compiled
+    """The v_hat rows (eq. 19) formation b reads: ``table[b]`` with one table per formation (``reference_path``),
+    else the scenario's shared ``table[0]``."""
+    return table[b] if table.shape[0] > 1 else table[0]
+
+
 def _compile(kernel_source, parallel: bool):
     """``numba.njit(cache=True, parallel=parallel)`` of a kernel built by ``kernel_source(parallel)``. The flag is a
     closure variable of the kernel, so that the serial and the parallel build get distinct on-disk cache entries
@@ -422,7 +429,7 @@ def _observe_source(parallel: bool):
             d_L, beta_L, d_F, beta_F = np.empty(m), np.empty((m, 3)), np.empty(m), np.empty((m, 3))
             for ii in range(c * n // n_chunks, (c + 1) * n // n_chunks):
                 b = rows[ii]
-                rows_b = table[b] if table.shape[0] > 1 else table[0]
+                rows_b = _reference_rows(table, b)
                 window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
                 reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius,
                                          bounds, undefined_codes, crash_penalty, range_noise[b], bearing_noise[b],
@@ -474,7 +481,7 @@ def _step_source(parallel: bool, plant: bool):
                 k[b] += 1
                 for j in range(dynamics.STATE_DIM):
                     message[j] = states[b, 0, j]
-                rows_b = table[b] if table.shape[0] > 1 else table[0]
+                rows_b = _reference_rows(table, b)
                 for j in range(3):
                     message[dynamics.STATE_DIM + j] = rows_b[k[b] - table_start, j]
                 transmit_row(message, history[b], head[b : b + 1], received[b], age[b], got[b], delay)
