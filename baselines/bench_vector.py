@@ -46,9 +46,9 @@ class BatchedRow:
         return 1e9 / self.agent_steps_per_s
 
 
-def time_vector(scenario, num_envs: int, seconds: float, scale: float = SCALE) -> BatchedRow:
-    """Vector steps per second of ``vector_env(scenario, num_envs)`` (autoresets included)."""
-    venv = formation_env.vector_env(scenario, num_envs, seed=0)
+def time_vector(scenario, num_envs: int, seconds: float, scale: float = SCALE, copy: bool = True) -> BatchedRow:
+    """Vector steps per second of ``vector_env(scenario, num_envs, copy=copy)`` (autoresets included)."""
+    venv = formation_env.vector_env(scenario, num_envs, seed=0, copy=copy)
     m = venv.n_followers
     rng = np.random.default_rng(0)
     pool = [{"leader": rng.uniform(-scale, scale, (num_envs, 4)).astype(np.float32),
@@ -65,7 +65,8 @@ def time_vector(scenario, num_envs: int, seconds: float, scale: float = SCALE) -
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
             name = scenario if isinstance(scenario, str) else scenario.name
-            return BatchedRow(f"vector_env {name} x{num_envs}", num_envs, m + 1, steps / elapsed, resets,
+            label = f"vector_env {name} x{num_envs}" + ("" if copy else " copy=False")
+            return BatchedRow(label, num_envs, m + 1, steps / elapsed, resets,
                               (time.process_time() - cpu) / steps)
 
 
@@ -116,6 +117,9 @@ def run_vector_bench(seconds: float = 3.0) -> str:
     lines.append("cost per agent-step as B grows (paper-5):")
     for b in (1, 16, 256):
         lines.append(_line(time_vector("paper-5", b, seconds), loop))
+    lines.append("few formations (the SB3 recipe steps paper-2 x 2 with copy=False: no allocation per step):")
+    lines += [_line(time_vector("paper-2", 2, seconds), loop), _line(time_vector("paper-2", 2, seconds, copy=False),
+                                                                     loop)]
     lines.append("cost per agent-step as M grows (ring_scenario(M), B = 256):")
     for m in (2, 5, 10, 20, 50):
         lines.append(_line(time_vector(ring_scenario(m), 256, seconds), loop))

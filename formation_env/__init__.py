@@ -54,10 +54,13 @@ def env(scenario: str | Scenario = "paper-2", max_cycles: int | None = None,
 
 
 def vector_env(scenario: str | Scenario = "paper-2", num_envs: int = 1, max_cycles: int | None = None,
-               seed: int | None = None, parallel: bool = True, **options: Any) -> FormationVectorEnv:
+               seed: int | None = None, parallel: bool = True, copy: bool = True,
+               **options: Any) -> FormationVectorEnv:
     """``num_envs`` formations in one batched world (see ``FormationVectorEnv``): formation e flies like
-    ``parallel_env(scenario, ...)`` after ``reset(seed=seed + e)``; finished formations reset automatically."""
-    return FormationVectorEnv(scenario, num_envs, max_cycles=max_cycles, seed=seed, parallel=parallel, **options)
+    ``parallel_env(scenario, ...)`` after ``reset(seed=seed + e)``; finished formations reset automatically.
+    ``copy=False`` returns the env's own buffers, overwritten by the next step (no allocation per step)."""
+    return FormationVectorEnv(scenario, num_envs, max_cycles=max_cycles, seed=seed, parallel=parallel, copy=copy,
+                              **options)
 
 
 def follower_vector_env(scenario: str | Scenario = "paper-2", num_envs: int = 1, leader: Any = "hover",

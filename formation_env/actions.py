@@ -77,6 +77,35 @@ def clip_actions(rows: np.ndarray, clipped: np.ndarray) -> int:
     return -1
 
 
+@numba.njit(cache=True)
+def pack_actions(leader: np.ndarray, followers: np.ndarray, rows: np.ndarray, clipped: np.ndarray) -> int:
+    """``rows[e, 0] = leader[e]``, ``rows[e, 1:] = followers[e]`` (E, M + 1, 4), clipped into the box, with the
+    clipped flags (E, M + 1); returns the first agent row ``e * (M + 1) + i`` holding NaN/inf (``rows`` and
+    ``clipped`` are then left unchanged), or -1. The batched ``clip_actions`` of ``formation_env.vector_env``."""
+    n_formations, m = followers.shape[0], followers.shape[1]
+    for e in range(n_formations):
+        for j in range(leader.shape[1]):
+            if not np.isfinite(leader[e, j]):
+                return e * (m + 1)
+        for i in range(m):
+            for j in range(followers.shape[2]):
+                if not np.isfinite(followers[e, i, j]):
+                    return e * (m + 1) + i + 1
+    for e in range(n_formations):
+        for i in range(m + 1):
+            clipped[e, i] = False
+            for j in range(rows.shape[2]):
+                a = leader[e, j] if i == 0 else followers[e, i - 1, j]
+                if a > 1.0:
+                    a = 1.0
+                    clipped[e, i] = True
+                elif a < -1.0:
+                    a = -1.0
+                    clipped[e, i] = True
+                rows[e, i, j] = a
+    return -1
+
+
 def _limit_rows(params: QuadrotorParams | np.ndarray, n_rows: int) -> np.ndarray:
     limits = pack_limits(params) if isinstance(params, QuadrotorParams) else np.asarray(params, dtype=np.float64)
     return np.ascontiguousarray(np.broadcast_to(limits.reshape(-1, LIMIT_DIM), (n_rows, LIMIT_DIM)))

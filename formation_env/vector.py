@@ -76,13 +76,18 @@ class FormationVectorEnv:
         max_cycles: episode length (default ``scenario.max_cycles``).
         seed: seed of the first ``reset()`` when it is given none (formation e gets ``seed + e``).
         parallel: step the formations on numba's threads when E >= 32 (default); False: on the calling thread.
+        copy: True (default): ``reset`` and ``step`` return new arrays every call, which keep their values. False:
+            they return the env's own buffers (observations, rewards, flags, infos), overwritten in place by the
+            next ``step`` or ``reset`` (as Gymnasium's ``SyncVectorEnv(copy=False)``): no allocation per step, for a
+            training loop that consumes each step's arrays before the next (``final_obs`` / ``final_info`` are
+            copies either way). Copy what you keep.
         **options: the fields of ``EnvConfig`` (unknown names are rejected).
     """
 
     metadata = {"name": "formation_vector_v0", "autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, scenario: str | Scenario = "paper-2", num_envs: int = 1, max_cycles: int | None = None,
-                 seed: int | None = None, parallel: bool = True, **options: Any) -> None:
+                 seed: int | None = None, parallel: bool = True, copy: bool = True, **options: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
@@ -94,7 +99,9 @@ class FormationVectorEnv:
             raise ValueError(f"max_cycles must be >= 1, got {max_cycles!r}")
         self.num_envs = int(num_envs)
         self.n_followers = m = self.scenario.n_followers
-        self.world = FormationWorld(self.scenario, self.num_envs, self.config, self.max_cycles, parallel=parallel)
+        self.copy = bool(copy)
+        self.world = FormationWorld(self.scenario, self.num_envs, self.config, self.max_cycles, parallel=parallel,
+                                    reuse_outputs=not self.copy)
         self.layouts = {"leader": self.world.builder.leader, "followers": self.world.builder.follower}
         self.single_observation_space = spaces.Dict({
             "leader": self.world.builder.leader.space(),
@@ -107,6 +114,9 @@ class FormationVectorEnv:
         self._seed = seed
         self._started = False
         self._all_active: np.ndarray | None = None  # the constant team infos without failures
+        self._action_rows = np.empty((self.num_envs, m + 1, act.ACTION_DIM))
+        self._clipped = np.zeros((self.num_envs, m + 1), dtype=np.bool_)  # copy=False: the one flags buffer
+        self._views: tuple[dict, dict, dict] | None = None  # copy=False: obs, rewards, infos views, built once
         self.closed = False
 
     # ------------------------------------------------------------------ helpers
@@ -141,7 +151,10 @@ class FormationVectorEnv:
                 world.seed(e, s)
         world.reset_formations(np.arange(self.num_envs))
         self._started = True
-        return self._observations(), self._infos(np.zeros((self.num_envs, self.n_followers + 1), dtype=bool))
+        clipped = np.zeros((self.num_envs, self.n_followers + 1), dtype=bool) if self.copy else self._clipped
+        clipped[...] = False
+        obs, _, infos = self._outputs(clipped)
+        return obs, infos
 
     def _seeds(self, seed: int | Sequence[int] | None) -> list[int | None]:
         if seed is None:
@@ -161,34 +174,43 @@ class FormationVectorEnv:
         """One control step of every formation (module docstring)."""
         if not self._started:
             raise RuntimeError("step() called before reset(); call reset() first")
-        rows, clipped = self._validated_actions(actions)
+        clipped = self._validated_actions(actions)
         world = self.world
-        world.step(rows)
-        obs = self._observations()
-        reward = np.negative(world.metrics[:, 0])  # minus the stage cost, (E, M + 1)
-        if world.plant.failure_follower:
-            reward[~world.active] = 0.0
-        rewards = {"leader": reward[:, 0], "followers": reward[:, 1:]}
-        terminated = world.reason != 0
-        truncated = world.k >= self.max_cycles
-        infos = self._infos(clipped)
-        if truncated.any() or terminated.any():
-            truncated &= ~terminated
+        n_ended = world.step(self._action_rows)  # the rewards and flags too, in the compiled step
+        obs, rewards, infos = self._outputs(clipped)
+        terminated, truncated = world.terminated, world.truncated
+        if n_ended:
             done = terminated | truncated
             ended = np.flatnonzero(done)
             final_obs = {key: _rows_of(value, ended) for key, value in obs.items()}
             final_info = {key: _rows_of(value, ended) for key, value in infos.items()}
             world.reset_formations(ended, fresh_outputs=False)  # writes the new episodes' rows into obs, infos
             clipped[ended] = False
-            infos.update(final_obs=final_obs, final_info=final_info, _final_obs=done.copy(), _final_info=done.copy())
+            infos.update(final_obs=final_obs, final_info=final_info, _final_obs=done, _final_info=done.copy())
         return obs, rewards, terminated, truncated, infos
 
     def _observations(self) -> dict[str, np.ndarray]:
         return {"leader": self.world.leader_obs, "followers": self.world.follower_obs}
 
+    def _outputs(self, clipped: np.ndarray) -> tuple[dict, dict, dict]:
+        """Observations, rewards and infos of the last step: views into the world's outputs (new arrays every step,
+        or with ``copy=False`` the same buffers, whose views are built once)."""
+        if self.copy:
+            reward = self.world.reward
+            return self._observations(), {"leader": reward[:, 0], "followers": reward[:, 1:]}, self._infos(clipped)
+        if self._views is None:
+            reward = self.world.reward
+            self._views = (self._observations(), {"leader": reward[:, 0], "followers": reward[:, 1:]},
+                           self._infos(clipped))
+        obs, rewards, infos = self._views
+        infos = dict(infos)
+        if self.world.plant.failure_follower:
+            infos.update(self._team_infos())
+        return dict(obs), dict(rewards), infos
+
     def _infos(self, clipped: np.ndarray) -> dict[str, np.ndarray]:
-        """Views into the world's outputs of this step (fresh arrays every step; an autoreset writes the new
-        episodes' rows into them, after ``final_info`` was copied)."""
+        """Views into the world's outputs of this step (an autoreset writes the new episodes' rows into them, after
+        ``final_info`` was copied)."""
         metrics = self.world.metrics
         follower, leader = metrics[:, :, 1:], metrics[:, :, 0]
         return {
@@ -212,29 +234,24 @@ class FormationVectorEnv:
             self._all_active.flags.writeable = self._none_failed.flags.writeable = False
         return {"active": self._all_active, "failed": self._none_failed}
 
-    def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(E, M + 1, 4) float64 rows clipped into the box and the clipped flags (E, M + 1); raises ValueError."""
+    def _validated_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        """Packs the actions, clipped into the box, into ``self._action_rows`` (E, M + 1, 4) float64; returns the
+        clipped flags (E, M + 1) (a new array, or with ``copy=False`` the one buffer); raises ValueError (then
+        nothing was written)."""
         e, m = self.num_envs, self.n_followers
         if not isinstance(actions, dict) or len(actions) != 2 or "leader" not in actions or "followers" not in actions:
             keys = sorted(actions) if isinstance(actions, dict) else type(actions).__name__
             raise ValueError(f"actions must be a dict with exactly the keys 'leader' and 'followers', got {keys}")
-        rows = np.empty((e, m + 1, act.ACTION_DIM))
-        for key, shape, target in (("leader", (e, act.ACTION_DIM), rows[:, 0]),
-                                   ("followers", (e, m, act.ACTION_DIM), rows[:, 1:])):
-            a = actions[key] if isinstance(actions[key], np.ndarray) else np.asarray(actions[key])
-            if a.dtype.kind not in "fiu":
-                raise ValueError(f"actions[{key!r}] must be real numbers, got dtype {a.dtype}")
-            if a.shape != shape:
-                raise ValueError(f"actions[{key!r}] must have shape {shape}, got {a.shape}")
-            target[...] = a
-        flat = rows.reshape(-1, act.ACTION_DIM)
-        clipped = np.empty(flat.shape[0], dtype=np.bool_)
-        bad = act.clip_actions(flat, clipped)
+        leader = _action_array(actions["leader"], "leader", (e, act.ACTION_DIM))
+        followers = _action_array(actions["followers"], "followers", (e, m, act.ACTION_DIM))
+        clipped = self._clipped if not self.copy else np.empty((e, m + 1), dtype=np.bool_)
+        bad = act.pack_actions(leader, followers, self._action_rows, clipped)
         if bad >= 0:
             formation, agent = divmod(bad, m + 1)
             who = "leader" if agent == 0 else f"follower_{agent}"
-            raise ValueError(f"actions of formation {formation}, {who}, are not finite: {flat[bad]!r}")
-        return rows, clipped.reshape(e, m + 1)
+            row = leader[formation] if agent == 0 else followers[formation, agent - 1]
+            raise ValueError(f"actions of formation {formation}, {who}, are not finite: {row.astype(np.float64)!r}")
+        return clipped
 
     def follower_view(self, leader: str | LeaderPolicy = "hover") -> FollowerVectorEnv:
         """This env as a ``gymnasium.vector.VectorEnv`` over the E * M followers (``FollowerVectorEnv``)."""
@@ -307,6 +324,18 @@ class FollowerVectorEnv(gymnasium.vector.VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         self.venv.close()
+
+
+def _action_array(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``actions[key]`` as a C-contiguous float32 or float64 array of ``shape``; raises ValueError naming the key."""
+    a = value if isinstance(value, np.ndarray) else np.asarray(value)
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"actions[{key!r}] must be real numbers, got dtype {a.dtype}")
+    if a.shape != shape:
+        raise ValueError(f"actions[{key!r}] must have shape {shape}, got {a.shape}")
+    if a.dtype != np.float32 and a.dtype != np.float64:
+        a = a.astype(np.float64)
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
 
 
 def _rows_of(array: np.ndarray, rows: np.ndarray) -> np.ndarray:

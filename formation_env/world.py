@@ -60,6 +60,9 @@ class FormationWorld:
         max_cycles: episode length in control steps (sizes the reference table).
         parallel: run the compiled step on numba's threads (``prange`` over formations) when B >= 32 (default);
             False keeps it on the calling thread.
+        reuse_outputs: False (default): every step and reset writes new output arrays (arrays handed out before
+            keep their values); True: the output arrays are allocated once and overwritten in place (no
+            allocation per step; ``vector_env(..., copy=False)``).
 
     Attributes:
         states: true states (B, M + 1, 13), row 0 of each formation the leader.
@@ -69,14 +72,17 @@ class FormationWorld:
         metrics: (B, 8, M + 1) per-agent quantities of the last step (``METRIC_NAMES``).
         visible: (B, M) bool, follower i within the leader's radius.
         reason: (B,) termination code of the last step (``formation_env.termination``; 0 = none).
+        reward: (B, M + 1) float64 reward of the last step: minus the stage cost, 0 for a follower out of the team.
+        terminated: (B,) bool, ``reason != 0``; truncated: (B,) bool, ``k >= max_cycles`` and not terminated.
     """
 
     def __init__(self, scenario: Scenario, n_formations: int, config: EnvConfig, max_cycles: int,
-                 parallel: bool = True) -> None:
+                 parallel: bool = True, reuse_outputs: bool = False) -> None:
         if int(n_formations) != n_formations or n_formations < 1:
             raise ValueError(f"n_formations must be an integer >= 1, got {n_formations!r}")
         b, m = int(n_formations), scenario.n_followers
         self.parallel = bool(parallel)
+        self.reuse_outputs = bool(reuse_outputs)
         self.scenario, self.config, self.n_formations, self.n_followers = scenario, config, b, m
         self.max_cycles = int(max_cycles)
         params = scenario.all_params()
@@ -118,7 +124,7 @@ class FormationWorld:
         self._zero_bearing = np.zeros((b, 2, m, 3))
         self._no_loss = np.ones((b, 0), dtype=np.bool_)
         self._all_rows = np.arange(b)
-        self._new_outputs()
+        self._allocate_outputs()
 
     def _init_plant(self, config: EnvConfig, b: int, m: int) -> None:
         """The true plant's state (``formation_env.disturbances``): gains, lag, wind, faults, who is in the team."""
@@ -173,13 +179,17 @@ class FormationWorld:
 
     # ------------------------------------------------------------------ outputs
 
-    def _new_outputs(self, alloc=np.zeros) -> None:
+    def _allocate_outputs(self, alloc=np.zeros) -> None:
+        """New output arrays (``alloc``: ``np.empty`` where the next kernel writes every entry)."""
         b, m = self.n_formations, self.n_followers
         self.leader_obs = alloc((b, self.builder.leader.size), dtype=np.float32)
         self.follower_obs = alloc((b, m, self.builder.follower.size), dtype=np.float32)
         self.metrics = alloc((b, N_METRICS, m + 1))
         self.visible = alloc((b, m), dtype=np.bool_)
         self.reason = alloc(b, dtype=np.int64)
+        self.reward = alloc((b, m + 1))
+        self.terminated = alloc(b, dtype=np.bool_)
+        self.truncated = alloc(b, dtype=np.bool_)
 
     # ------------------------------------------------------------------ seeding and reset
 
@@ -192,8 +202,9 @@ class FormationWorld:
         """Reset the formations ``rows``: start states drawn from each one's generator (or ``initial_states``
         (len(rows), M + 1, 13), already validated), k = 0, channel primed with the first broadcast, observed.
 
-        With ``fresh_outputs`` the output arrays are new ones (arrays handed out before are left untouched);
-        otherwise the rows are overwritten in place (the vector env's autoreset).
+        With ``fresh_outputs`` the output arrays are new ones (arrays handed out before are left untouched), unless
+        the world reuses its outputs; otherwise the rows are overwritten in place (the vector env's autoreset).
+        ``reward``, ``terminated`` and ``truncated`` keep the values of the step (zeros after a fresh allocation).
         """
         rows = np.asarray(rows, dtype=np.int64)
         if initial_states is None:
@@ -215,8 +226,8 @@ class FormationWorld:
         self.head[rows] = 0
         self.age[rows] = self._comm.delay_steps
         self._u[rows] = self.u_hover
-        if fresh_outputs:
-            self._new_outputs()
+        if fresh_outputs and not self.reuse_outputs:
+            self._allocate_outputs()
         range_noise, bearing_noise = self._draw_noise(rows)
         parallel = self.parallel and len(rows) >= PARALLEL_MIN_FORMATIONS
         if parallel:
@@ -282,8 +293,9 @@ class FormationWorld:
 
     # ------------------------------------------------------------------ step
 
-    def step(self, actions: np.ndarray) -> None:
-        """Advance every formation one control step with validated, clipped actions (B, M + 1, 4) in [-1, 1]."""
+    def step(self, actions: np.ndarray) -> int:
+        """Advance every formation one control step with validated, clipped actions (B, M + 1, 4) in [-1, 1];
+        returns the number of formations whose episode ended in it (``terminated | truncated``)."""
         if actions.shape != self._u.shape:
             raise ValueError(f"actions must have shape {self._u.shape}, got {actions.shape}")
         rows = self._all_rows
@@ -295,15 +307,17 @@ class FormationWorld:
             for b in rows.tolist():
                 self.plant.step_gusts(self._gusts[b], self._gust_decay, self.rngs[b])
         self._update_plant(rows)
-        self._new_outputs(np.empty)  # the step writes every entry
+        if not self.reuse_outputs:
+            self._allocate_outputs(np.empty)  # the step writes every entry
         parallel = self.parallel and self.n_formations >= PARALLEL_MIN_FORMATIONS
         if parallel:
             _prepare_threads()
         kernel = _STEP_KERNELS[parallel, self._plant_on]
-        kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64),
-               self._limit_rows, self._param_rows, self.scenario.delta, dynamics.RK4_SUBSTEPS, self.history,
-               self.head, got, self._comm.delay_steps, self._applied, self._gain_rows,
-               self._lag_alpha, self._force_rows, self._true_u, *self._kernel_args(range_noise, bearing_noise))
+        return kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64),
+                      self._limit_rows, self._param_rows, self.scenario.delta, dynamics.RK4_SUBSTEPS, self.history,
+                      self.head, got, self._comm.delay_steps, self._applied, self._gain_rows, self._lag_alpha,
+                      self._force_rows, self._true_u, self.max_cycles, self.reward, self.terminated, self.truncated,
+                      *self._kernel_args(range_noise, bearing_noise))
 
     # ------------------------------------------------------------------ random draws (each formation's generator)
 
@@ -400,6 +414,17 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
     return code
 
 
+@numba.njit(cache=True)
+def _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, truncated):  # pragma: no cover
+    """Formation b's rewards (minus the stage cost; 0 for a follower out of the team), ``terminated`` (a
+    termination code) and ``truncated`` (the time limit, unless terminated); returns 1 if its episode ended."""
+    for i in range(reward.shape[1]):
+        reward[b, i] = -metrics[b, 0, i] if active[b, i] else 0.0
+    terminated[b] = reason[b] != 0
+    truncated[b] = k[b] >= max_cycles and reason[b] == 0
+    return 1 if terminated[b] or truncated[b] else 0
+
+
 @numba.njit(cache=True, inline="always")
 def _reference_rows(table, b):  # pragma: no cover - compiled
     """The v_hat rows (eq. 19) formation b reads: ``table[b]`` with one table per formation (``reference_path``),
@@ -443,22 +468,24 @@ def _observe_source(parallel: bool):
 
 def _step_source(parallel: bool, plant: bool):
     def _step_rows(n_chunks, actions, limit_rows, param_rows, dt, substeps, history, head, got, delay, applied,
-                   gain_rows, lag_alpha, force_rows, true_u, states, k, table, table_start, horizon, chi_hat_FL,
-                   cos_max_tilt, collision_distance, radius, bounds, undefined_codes, crash_penalty, range_noise,
-                   bearing_noise, received, age, include_position, message_start, terminate_on_disconnect, u, u_hover,
-                   u_scale, v_max, weights, leader_obs, follower_obs, metrics, visible, reason, active,
-                   ground):  # pragma: no cover - compiled
+                   gain_rows, lag_alpha, force_rows, true_u, max_cycles, reward, terminated, truncated, states, k,
+                   table, table_start, horizon, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds,
+                   undefined_codes, crash_penalty, range_noise, bearing_noise, received, age, include_position,
+                   message_start, terminate_on_disconnect, u, u_hover, u_scale, v_max, weights, leader_obs,
+                   follower_obs, metrics, visible, reason, active, ground):  # pragma: no cover - compiled
         """One control step of every formation, in ``n_chunks`` chunks of consecutive formations: eq. 4 and eq. 2 over
         the chunk's agent rows at once, then per formation the broadcast of eq. 8 and ``_observe_one``.
         ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5). The
         build with ``plant`` integrates the true plant of ``formation_env.disturbances`` (lag, gains, faults, wind
-        force); ``plant`` is a closure constant, because a run-time branch to it made the nominal step 2x slower."""
+        force); ``plant`` is a closure constant, because a run-time branch to it made the nominal step 2x slower.
+        Last per formation: its rewards, ``terminated`` and ``truncated``; returns how many formations ended."""
         n_formations, n_agents = states.shape[0], states.shape[1]
         m = n_agents - 1
         flat_states = states.reshape(n_formations * n_agents, dynamics.STATE_DIM)
         flat_actions = actions.reshape(n_formations * n_agents, act.ACTION_DIM)
         flat_u = u.reshape(n_formations * n_agents, act.ACTION_DIM)
         assert parallel in (True, False) and plant in (True, False)  # closure constants: distinct cache entries
+        n_ended = 0
         for c in numba.prange(n_chunks):
             lo, hi = c * n_formations // n_chunks, (c + 1) * n_formations // n_chunks
             r0, r1 = lo * n_agents, hi * n_agents
@@ -492,6 +519,8 @@ def _step_source(parallel: bool, plant: bool):
                                          terminate_on_disconnect, u[b], u_hover, u_scale, v_max, weights,
                                          leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground,
                                          chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F)
+                n_ended += _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, truncated)
+        return n_ended
 
     return _step_rows
 

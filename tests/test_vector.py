@@ -265,3 +265,71 @@ def test_parallel_env_termination_reason_is_an_int_that_reads_as_its_name():
     assert json.dumps(code) == "2" and np.asarray([code]).dtype.kind == "i"
     obs, infos = env.reset(seed=0)
     assert infos["leader"]["termination_reason"] == 0 and not infos["leader"]["termination_reason"]
+
+
+def _outputs_bytes(out):
+    """Every array of a step's outputs (obs, rewards, flags, infos incl. final_obs / final_info) as bytes, by key."""
+    obs, rewards, terminated, truncated, infos = out
+    flat = {f"obs/{k}": v for k, v in obs.items()} | {f"rew/{k}": v for k, v in rewards.items()}
+    flat |= {"terminated": terminated, "truncated": truncated}
+    for key, value in infos.items():
+        if isinstance(value, dict):
+            flat |= {f"{key}/{k}": v for k, v in value.items()}
+        else:
+            flat[key] = value
+    return {key: (np.asarray(v).dtype.str, np.asarray(v).tobytes()) for key, v in flat.items()}
+
+
+@pytest.mark.parametrize("options", [NOISY, dict(failure_follower=1, failure_time=0.5, wind_force=(0.1, 0.0, 0.0))])
+def test_copy_false_flies_bit_for_bit_like_copy_true_and_reuses_its_buffers(options):
+    kw = dict(max_cycles=20, seed=3, **options)
+    fresh = formation_env.vector_env("paper-2", 3, **kw)
+    reused = formation_env.vector_env("paper-2", 3, copy=False, **kw)
+    first_fresh, first_reused = fresh.reset(), reused.reset()
+    assert [np.asarray(v).tobytes() for v in first_fresh[1].values()] == [
+        np.asarray(v).tobytes() for v in first_reused[1].values()]
+    kept = first_fresh[0]["followers"].copy()
+    rng = np.random.default_rng(1)
+    ended = 0
+    previous = None
+    for _ in range(45):
+        actions = random_actions(rng, 3, 2, 0.4)
+        out_fresh, out_reused = fresh.step(actions), reused.step(actions)
+        assert _outputs_bytes(out_fresh) == _outputs_bytes(out_reused)
+        ended += int(out_fresh[2].sum() + out_fresh[3].sum())
+        if previous is not None:  # copy=False hands out the same buffers every step
+            assert out_reused[0]["followers"] is previous[0]["followers"]
+            assert out_reused[1]["leader"] is previous[1]["leader"] and out_reused[2] is previous[2]
+            assert out_reused[4]["formation_error"] is previous[4]["formation_error"]
+        previous = out_reused
+    assert ended >= 3  # autoresets (time limit and crashes) were compared
+    assert first_fresh[0]["followers"].tobytes() == kept.tobytes()  # copy=True arrays keep their values
+
+
+def test_copy_false_bad_actions_leave_the_last_outputs_unchanged():
+    venv = formation_env.vector_env("paper-2", 2, seed=0, copy=False)
+    venv.reset()
+    followers = np.zeros((2, 2, 4))
+    followers[0, 1, 0] = 2.0
+    _, rewards, _, _, infos = venv.step({"leader": np.zeros((2, 4)), "followers": followers})
+    before = (_snapshot(venv), infos["action_clipped"].tobytes(), rewards["followers"].tobytes())
+    followers[1, 1, 3] = np.nan
+    with pytest.raises(ValueError, match="formation 1, follower_2.*not finite"):
+        venv.step({"leader": np.zeros((2, 4)), "followers": followers})
+    assert (_snapshot(venv), infos["action_clipped"].tobytes(), rewards["followers"].tobytes()) == before
+    assert infos["action_clipped"].tolist() == [[False, True], [False, False]]
+
+
+def test_actions_of_any_real_dtype_and_layout_fly_alike():
+    runs = []
+    for leader_dtype, follower_dtype, contiguous in ((np.float64, np.float64, True), (np.int64, np.float32, True),
+                                                     (np.float32, np.float32, False)):
+        venv = formation_env.vector_env("paper-2", 2, seed=5)
+        venv.reset()
+        followers = np.full((2, 4, 2), 0.5, dtype=follower_dtype).transpose(0, 2, 1)  # (2, 2, 4), not contiguous
+        if contiguous:
+            followers = np.ascontiguousarray(followers)
+        assert followers.flags.c_contiguous == contiguous
+        leader = np.ones((2, 4), dtype=leader_dtype)
+        runs.append(_outputs_bytes(venv.step({"leader": leader, "followers": followers})))
+    assert runs[0] == runs[1] == runs[2]

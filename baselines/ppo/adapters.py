@@ -180,7 +180,10 @@ class SharedFollowerVecEnv(VecEnv):
         if (env_options or {}).get("failure_follower"):
             raise ValueError("env option failure_follower is not supported for training: a failed follower's slot "
                              "cannot reset on its own (evaluate failures with formation-env evaluate instead)")
-        self.venv = formation_env.vector_env(scenario, n_envs, max_cycles=max_cycles, **(env_options or {}))
+        # copy=False: the world's own output buffers, no allocation per step (this adapter consumes each step's
+        # arrays before the next: features, rewards and done flags are new arrays)
+        self.venv = formation_env.vector_env(scenario, n_envs, max_cycles=max_cycles, copy=False,
+                                             **(env_options or {}))
         self.n_followers = self.venv.n_followers
         self.followers = [f"follower_{j}" for j in range(1, self.n_followers + 1)]
         self.n_formations = n_envs
