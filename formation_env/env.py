@@ -98,7 +98,8 @@ class FormationParallelEnv(ParallelEnv):
         self.n_followers = sc.n_followers
         self.possible_agents = [LEADER] + [f"follower_{i}" for i in range(1, self.n_followers + 1)]
         self.agents: list[str] = []
-        self._world = FormationWorld(sc, 1, self.config, self.max_cycles)  # the whole simulation, B = 1
+        # the whole simulation, B = 1; its output buffers are reused (each step copies them into the dicts)
+        self._world = FormationWorld(sc, 1, self.config, self.max_cycles, reuse_outputs=True)
         self._params = self._world.params
         self._obs = self._world.builder
         self._action_spaces = {a: spaces.Box(-1.0, 1.0, (act.ACTION_DIM,), np.float32) for a in self.possible_agents}
