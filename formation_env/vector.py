@@ -37,6 +37,12 @@ step that ended it. Then (only in steps where some formation ended) ``infos`` al
 ``metadata["autoreset_mode"]`` says so (``gymnasium.vector.AutoresetMode.SAME_STEP``). An autoreset does not
 re-seed: each formation continues its own generator, like ``parallel_env.reset()`` without a seed.
 
+## Buffers (``copy``)
+With ``copy=True`` (default) every ``reset`` and ``step`` returns new arrays. With ``copy=False`` they return the
+env's own buffers, the same objects every step, overwritten in place by the next ``step`` or ``reset`` (Gymnasium's
+``SyncVectorEnv(copy=False)`` convention): no allocation and no new views per step. ``final_obs`` and
+``final_info`` are copies either way, and both modes fly bit for bit alike.
+
 ## Seeding and identity with ``parallel_env``
 ``reset(seed=S)`` (or ``vector_env(..., seed=S)`` and a first ``reset()``) seeds formation e with ``S + e``; a list
 of E seeds seeds each. Formation e then flies bit for bit like ``parallel_env(...)`` after ``reset(seed=S + e)``,
