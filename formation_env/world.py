@@ -48,6 +48,13 @@ METRIC_NAMES = ("cost", "formation_error", "velocity_error", "attitude_error", "
 N_METRICS = len(METRIC_NAMES)
 UNDEFINED_COST_CODES = np.array([TERMINATION_REASONS.index(r) for r in UNDEFINED_COST], dtype=np.int64)
 PARALLEL_MIN_FORMATIONS = 32  # below this, the serial kernel is faster than waking numba's threads
+ARENA_FIELDS = ("_limit_rows", "_param_rows", "history", "_applied", "_gain_rows", "_force_rows", "_true_u", "states",
+                "_chi_hat_FL", "received", "age", "_u", "u_hover", "_u_scale", "_v_max", "_weights", "_bounds")
+"""The world's float64 arrays that the kernels read, held as views of one buffer (``FormationWorld._arena``) and
+passed to the kernels as that buffer and its layout: numba unboxes each array argument of a call (about 0.1 us
+each), which at a few formations was a third of the compiled call."""
+(_LIMIT, _PARAM, _HISTORY, _APPLIED, _GAIN, _FORCE, _TRUE_U, _STATES, _CHI_HAT, _RECEIVED, _AGE, _U, _U_HOVER,
+ _U_SCALE, _V_MAX, _WEIGHTS, _BOUNDS) = range(len(ARENA_FIELDS))
 
 
 class FormationWorld:
@@ -124,7 +131,24 @@ class FormationWorld:
         self._zero_bearing = np.zeros((b, 2, m, 3))
         self._no_loss = np.ones((b, 0), dtype=np.bool_)
         self._all_rows = np.arange(b)
+        self._bounds = STATE_BOUNDS
+        self._pack_arena()
         self._allocate_outputs()
+
+    def _pack_arena(self) -> None:
+        """Move the arrays of ``ARENA_FIELDS`` into one float64 buffer (the attributes become views of it, so every
+        in-place write reaches the kernels); ``_layout`` holds each one's offset and shape (up to 3 axes)."""
+        arrays = [np.asarray(getattr(self, name), dtype=np.float64) for name in ARENA_FIELDS]
+        self._arena = np.empty(sum(a.size for a in arrays))
+        self._layout = np.zeros((len(arrays), 4), dtype=np.int64)
+        offset = 0
+        for i, (name, a) in enumerate(zip(ARENA_FIELDS, arrays)):
+            view = self._arena[offset : offset + a.size].reshape(a.shape)
+            view[...] = a
+            self._layout[i, 0] = offset
+            self._layout[i, 1 : 1 + a.ndim] = a.shape
+            setattr(self, name, view)
+            offset += a.size
 
     def _init_plant(self, config: EnvConfig, b: int, m: int) -> None:
         """The true plant's state (``formation_env.disturbances``): gains, lag, wind, faults, who is in the team."""
@@ -314,9 +338,8 @@ class FormationWorld:
             _prepare_threads()
         kernel = _STEP_KERNELS[parallel, self._plant_on]
         return kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64),
-                      self._limit_rows, self._param_rows, self.scenario.delta, dynamics.RK4_SUBSTEPS, self.history,
-                      self.head, got, self._comm.delay_steps, self._applied, self._gain_rows, self._lag_alpha,
-                      self._force_rows, self._true_u, self.max_cycles, self.reward, self.terminated, self.truncated,
+                      self.scenario.delta, dynamics.RK4_SUBSTEPS, self.head, got, self._comm.delay_steps,
+                      self._lag_alpha, self.max_cycles, self.reward, self.terminated, self.truncated,
                       *self._kernel_args(range_noise, bearing_noise))
 
     # ------------------------------------------------------------------ random draws (each formation's generator)
@@ -344,12 +367,11 @@ class FormationWorld:
 
     def _kernel_args(self, range_noise: np.ndarray, bearing_noise: np.ndarray) -> tuple:
         sc = self.scenario
-        return (self.states, self.k, self._table, self._table_start, sc.horizon, self._chi_hat_FL,
-                self._cos_max_tilt, sc.collision_distance, sc.sensing_radius, STATE_BOUNDS, UNDEFINED_COST_CODES,
-                self._crash_penalty, range_noise, bearing_noise, self.received, self.age,
-                self.config.include_position, self.builder.message_start, self.config.terminate_on_disconnect,
-                self._u, self.u_hover, self._u_scale, self._v_max, self._weights, self.leader_obs, self.follower_obs,
-                self.metrics, self.visible, self.reason, self.active, self._ground)
+        return (self._arena, self._layout, self.k, self._table, self._table_start, sc.horizon, self._cos_max_tilt,
+                sc.collision_distance, sc.sensing_radius, UNDEFINED_COST_CODES, self._crash_penalty, range_noise,
+                bearing_noise, self.config.include_position, self.builder.message_start,
+                self.config.terminate_on_disconnect, self.leader_obs, self.follower_obs, self.metrics, self.visible,
+                self.reason, self.active, self._ground)
 
 
 # --------------------------------------------------------------------------------------------- compiled kernels
@@ -426,6 +448,24 @@ def _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, 
 
 
 @numba.njit(cache=True, inline="always")
+def _view1(arena, layout, i):  # pragma: no cover - compiled
+    """Array ``i`` of ``ARENA_FIELDS`` (1 axis) as a view of the arena."""
+    return arena[layout[i, 0] : layout[i, 0] + layout[i, 1]]
+
+
+@numba.njit(cache=True, inline="always")
+def _view2(arena, layout, i):  # pragma: no cover - compiled
+    n = layout[i, 1] * layout[i, 2]
+    return arena[layout[i, 0] : layout[i, 0] + n].reshape((layout[i, 1], layout[i, 2]))
+
+
+@numba.njit(cache=True, inline="always")
+def _view3(arena, layout, i):  # pragma: no cover - compiled
+    n = layout[i, 1] * layout[i, 2] * layout[i, 3]
+    return arena[layout[i, 0] : layout[i, 0] + n].reshape((layout[i, 1], layout[i, 2], layout[i, 3]))
+
+
+@numba.njit(cache=True, inline="always")
 def _reference_rows(table, b):  # pragma: no cover - compiled
     """The v_hat rows (eq. 19) formation b reads: ``table[b]`` with one table per formation (``reference_path``),
     else the scenario's shared ``table[0]``."""
@@ -440,12 +480,16 @@ def _compile(kernel_source, parallel: bool):
 
 
 def _observe_source(parallel: bool):
-    def _observe_rows(n_chunks, rows, states, k, table, table_start, horizon, chi_hat_FL, cos_max_tilt,
-                      collision_distance, radius, bounds, undefined_codes, crash_penalty, range_noise, bearing_noise,
-                      received, age, include_position, message_start, terminate_on_disconnect, u, u_hover, u_scale,
-                      v_max, weights, leader_obs, follower_obs, metrics, visible, reason, active,
-                      ground):  # pragma: no cover
+    def _observe_rows(n_chunks, rows, arena, layout, k, table, table_start, horizon, cos_max_tilt,
+                      collision_distance, radius, undefined_codes, crash_penalty, range_noise, bearing_noise,
+                      include_position, message_start, terminate_on_disconnect, leader_obs, follower_obs, metrics,
+                      visible, reason, active, ground):  # pragma: no cover
         """``_observe_one`` for the formations ``rows``, in ``n_chunks`` chunks (one scratch set per chunk)."""
+        states, chi_hat_FL, bounds = _view3(arena, layout, _STATES), _view2(arena, layout, _CHI_HAT), _view1(
+            arena, layout, _BOUNDS)
+        received, age, u = _view3(arena, layout, _RECEIVED), _view2(arena, layout, _AGE), _view3(arena, layout, _U)
+        u_hover, u_scale = _view2(arena, layout, _U_HOVER), _view2(arena, layout, _U_SCALE)
+        v_max, weights = _view1(arena, layout, _V_MAX), _view1(arena, layout, _WEIGHTS)
         m = states.shape[1] - 1
         n = rows.shape[0]
         assert parallel in (True, False)  # the closure variable that tells the cache entries apart
@@ -467,18 +511,26 @@ def _observe_source(parallel: bool):
 
 
 def _step_source(parallel: bool, plant: bool):
-    def _step_rows(n_chunks, actions, limit_rows, param_rows, dt, substeps, history, head, got, delay, applied,
-                   gain_rows, lag_alpha, force_rows, true_u, max_cycles, reward, terminated, truncated, states, k,
-                   table, table_start, horizon, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds,
-                   undefined_codes, crash_penalty, range_noise, bearing_noise, received, age, include_position,
-                   message_start, terminate_on_disconnect, u, u_hover, u_scale, v_max, weights, leader_obs,
-                   follower_obs, metrics, visible, reason, active, ground):  # pragma: no cover - compiled
+    def _step_rows(n_chunks, actions, dt, substeps, head, got, delay, lag_alpha, max_cycles, reward, terminated,
+                   truncated, arena, layout, k, table, table_start, horizon, cos_max_tilt, collision_distance, radius,
+                   undefined_codes, crash_penalty, range_noise, bearing_noise, include_position, message_start,
+                   terminate_on_disconnect, leader_obs, follower_obs, metrics, visible, reason, active,
+                   ground):  # pragma: no cover - compiled
         """One control step of every formation, in ``n_chunks`` chunks of consecutive formations: eq. 4 and eq. 2 over
         the chunk's agent rows at once, then per formation the broadcast of eq. 8 and ``_observe_one``.
         ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5). The
         build with ``plant`` integrates the true plant of ``formation_env.disturbances`` (lag, gains, faults, wind
         force); ``plant`` is a closure constant, because a run-time branch to it made the nominal step 2x slower.
-        Last per formation: its rewards, ``terminated`` and ``truncated``; returns how many formations ended."""
+        Last per formation: its rewards, ``terminated`` and ``truncated``; returns how many formations ended.
+        ``arena`` / ``layout``: the float64 arrays of ``ARENA_FIELDS``."""
+        limit_rows, param_rows = _view2(arena, layout, _LIMIT), _view2(arena, layout, _PARAM)
+        history, applied = _view3(arena, layout, _HISTORY), _view3(arena, layout, _APPLIED)
+        gain_rows, force_rows = _view2(arena, layout, _GAIN), _view2(arena, layout, _FORCE)
+        true_u, states = _view2(arena, layout, _TRUE_U), _view3(arena, layout, _STATES)
+        chi_hat_FL, bounds = _view2(arena, layout, _CHI_HAT), _view1(arena, layout, _BOUNDS)
+        received, age, u = _view3(arena, layout, _RECEIVED), _view2(arena, layout, _AGE), _view3(arena, layout, _U)
+        u_hover, u_scale = _view2(arena, layout, _U_HOVER), _view2(arena, layout, _U_SCALE)
+        v_max, weights = _view1(arena, layout, _V_MAX), _view1(arena, layout, _WEIGHTS)
         n_formations, n_agents = states.shape[0], states.shape[1]
         m = n_agents - 1
         flat_states = states.reshape(n_formations * n_agents, dynamics.STATE_DIM)
