@@ -84,3 +84,22 @@ def test_world_formations_match_single_formation_worlds(n_formations):
             w.step(actions[b : b + 1])
             for name in ("states", "leader_obs", "follower_obs", "metrics", "visible", "reason", "received", "age"):
                 assert getattr(w, name)[0].tobytes() == getattr(big, name)[b].tobytes(), (name, b)
+
+
+def test_the_kernels_arrays_stay_views_of_the_arena_through_resets_and_steps():
+    """The compiled step reads ARENA_FIELDS from one buffer: an attribute rebound to a new array would silently
+    stop reaching the kernels (its writes lost), so every one must still be a view of the arena."""
+    from formation_env.world import ARENA_FIELDS
+
+    venv = formation_env.vector_env("paper-2", 3, seed=0, max_cycles=4, airframe_spread=0.1, wind_gust_std=0.02,
+                                    motor_lag=0.05, thrust_loss=0.2, thrust_loss_time=0.1)
+    venv.reset()
+    for _ in range(6):  # through an autoreset
+        venv.step({"leader": np.zeros((3, 4)), "followers": np.full((3, 2, 4), 0.1)})
+    w = venv.world
+    for name in ARENA_FIELDS:
+        assert getattr(w, name).base is w._arena or np.shares_memory(getattr(w, name), w._arena), name
+    w.states[1, 2, 2] += 0.5  # an in-place write reaches the kernel: follower 2 of formation 1 moves up 0.5 m
+    before = w.metrics[1, 1, 2]
+    venv.step({"leader": np.zeros((3, 4)), "followers": np.zeros((3, 2, 4))})
+    assert w.metrics[1, 1, 2] > before + 0.3  # its formation error jumped
