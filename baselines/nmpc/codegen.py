@@ -102,7 +102,11 @@ def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Fun
 
 GN_KERNEL_SOURCE = r"""
 /* H = J^T J + C^T C (n x n, column-major), g = J^T r, for J (nr x n) and C (nc x n) column-major whose column j
-   is zero above row rs[j] (cs[j] for C): every entry is a contiguous dot product. */
+   is zero above row rs[j] (cs[j] for C). H is formed in 4 x 4 tiles (4 columns: one input stage): each tile is
+   16 contiguous dot products over the rows below the tile's first nonzero row, run together on 2-wide vectors
+   (GCC / Clang vector extensions; 2 loads per 4 multiply-adds instead of 2 per 1). */
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+static inline v2 load2(const double* p) { v2 v; __builtin_memcpy(&v, p, sizeof v); return v; }
 static double dot_from(const double* a, const double* b, int start, int end) {
   double s0 = 0, s1 = 0, s2 = 0, s3 = 0;
   int k = start;
@@ -112,20 +116,52 @@ static double dot_from(const double* a, const double* b, int start, int end) {
   for (; k < end; ++k) s0 += a[k] * b[k];
   return (s0 + s1) + (s2 + s3);
 }
+/* out[a][b] = sum_{start <= k < end} x[a][k] y[b][k], a, b < 4 */
+static void tile44(const double* const x[4], const double* const y[4], int start, int end, double out[4][4]) {
+  v2 acc[4][4];
+  for (int a = 0; a < 4; ++a)
+    for (int b = 0; b < 4; ++b) acc[a][b] = (v2){0.0, 0.0};
+  int k = start;
+  for (; k + 1 < end; k += 2) {
+    v2 y0 = load2(y[0] + k), y1 = load2(y[1] + k), y2 = load2(y[2] + k), y3 = load2(y[3] + k);
+    for (int a = 0; a < 4; ++a) {
+      v2 xa = load2(x[a] + k);
+      acc[a][0] += xa * y0; acc[a][1] += xa * y1; acc[a][2] += xa * y2; acc[a][3] += xa * y3;
+    }
+  }
+  for (int a = 0; a < 4; ++a)
+    for (int b = 0; b < 4; ++b) out[a][b] = acc[a][b][0] + acc[a][b][1] + (k < end ? x[a][k] * y[b][k] : 0.0);
+}
+/* the columns c0 .. c0 + 3 of M (ld rows; past n the last column is repeated) and their first nonzero row */
+static int tile_columns(const double* M, int ld, const int* starts, int c0, int n, const double* cols[4]) {
+  int first = ld;
+  for (int a = 0; a < 4; ++a) {
+    int c = c0 + a < n ? c0 + a : n - 1;
+    cols[a] = M + (long)c * ld;
+    if (starts[c] < first) first = starts[c];
+  }
+  return first;
+}
 void gn_hessian(int nr, int nc, int n, const double* J, const double* r, const int* rs,
                 const double* C, const int* cs, double* H, double* g) {
-  for (int j = 0; j < n; ++j) {
-    const double* Jj = J + (long)j * nr;
-    const double* Cj = C + (long)j * nc;
-    g[j] = dot_from(Jj, r, rs[j], nr);
-    for (int i = j; i < n; ++i) {
-      const double* Ji = J + (long)i * nr;
-      const double* Ci = C + (long)i * nc;
-      int a = rs[i] > rs[j] ? rs[i] : rs[j];
-      int b = cs[i] > cs[j] ? cs[i] : cs[j];
-      double h = dot_from(Ji, Jj, a, nr) + dot_from(Ci, Cj, b, nc);
-      H[i + (long)j * n] = h;
-      H[j + (long)i * n] = h;
+  for (int j = 0; j < n; ++j) g[j] = dot_from(J + (long)j * nr, r, rs[j], nr);
+  for (int j0 = 0; j0 < n; j0 += 4) {
+    const double *Jj[4], *Cj[4];
+    int rj = tile_columns(J, nr, rs, j0, n, Jj), cj = tile_columns(C, nc, cs, j0, n, Cj);
+    for (int i0 = j0; i0 < n; i0 += 4) {
+      const double *Ji[4], *Ci[4];
+      int ri = tile_columns(J, nr, rs, i0, n, Ji), ci = tile_columns(C, nc, cs, i0, n, Ci);
+      double hj[4][4], hc[4][4];
+      tile44(Ji, Jj, ri > rj ? ri : rj, nr, hj);
+      tile44(Ci, Cj, ci > cj ? ci : cj, nc, hc);
+      for (int a = 0; a < 4 && i0 + a < n; ++a)
+        for (int b = 0; b < 4 && j0 + b < n; ++b) {
+          int i = i0 + a, j = j0 + b;
+          if (i < j) continue;
+          double h = hj[a][b] + hc[a][b];
+          H[i + (long)j * n] = h;
+          H[j + (long)i * n] = h;
+        }
     }
   }
 }

@@ -173,9 +173,12 @@ class CondensedRti:
             zn = spec.dynamics_s(z, u, ps, pk, ca.sqrt(ca.dot(z[3:6], z[3:6]) + eps ** 2) + ds)
         else:
             zn = spec.dynamics(z, u, ps, pk)
-        fj = ca.Function("fj", [z, w, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.jacobian(zn, w)])
+        # the input Jacobians are taken in the QP's scaled step units (columns times the stage's scale), so the
+        # sensitivities, J, the curvature and the speed rows come out scaled without a product with diag(scale)
+        dw = ca.diag(ca.DM(self._scale[:nu]))
+        fj = ca.Function("fj", [z, w, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.mtimes(ca.jacobian(zn, w), dw)])
         r = spec.residual(z, u, ps, pk)
-        rj = ca.Function("rj", [z, w, ps, pk], [r, ca.jacobian(r, z), ca.jacobian(r, w)])
+        rj = ca.Function("rj", [z, w, ps, pk], [r, ca.jacobian(r, z), ca.mtimes(ca.jacobian(r, w), dw)])
         rN = spec.terminal(z, ps, pk)
         tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, z)])
         z0 = ca.MX.sym("z0", nz)
@@ -227,10 +230,9 @@ class CondensedRti:
             c2 = -b_k / (rho2 * (c_par + c1) + 1e-30)  # (c_par - c1) / ||v||^2, cancellation-free
             L = c1 * ca.MX.eye(3) + c2 * ca.mtimes(v, v.T)
             curv.append(ca.mtimes(L, Jv))
-        Dsc = ca.diag(scale)
-        J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
-        Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
-        Arow = ca.mtimes(ca.vertcat(*crow), Dsc)
+        J = ca.vertcat(*jrows)  # sparse (block lower triangular): products exploit it
+        Jc = ca.vertcat(*curv)
+        Arow = ca.vertcat(*crow)
         uba = self.speed_limit ** 2 - ca.vertcat(*cval)
         # eq. 4 is the box lb_w <= w <= ub_w in these coordinates: in scaled step units
         lbx = (ca.DM(np.tile(self._lb_w, N)) - U) / scale
