@@ -56,3 +56,69 @@ def test_kernel_equals_normal_equations(nr, nc, n, per_stage):
     np.testing.assert_allclose(H, H_ref, rtol=0, atol=1e-12 * scale)
     np.testing.assert_array_equal(H, H.T)
     np.testing.assert_allclose(g, J.T @ r, rtol=0, atol=1e-12 * (1.0 + np.abs(J.T @ r).max()))
+
+
+# ------------------------------------------------------------------------------------ the condensed QP's data
+def _reference_qp(rti, z0, p, P, W, lam):
+    """H, g and the speed rows A from CasADi's own Jacobians of an independent single-shooting simulation
+    (follower: H = J^T J + sum_k 2 lam_k Jv_k^T Jv_k in the QP's scaled step units)."""
+    import casadi as ca
+
+    spec, N, nu = rti.spec, rti.N, rti.nu
+    U = ca.SX.sym("U", nu * N)
+    z, res, vel = ca.DM(z0), [], []
+    for k in range(N):
+        u = rti._input_map(U[k * nu:(k + 1) * nu])
+        res.append(spec.residual(z, u, p, P[:, k]))
+        z = spec.dynamics(z, u, p, P[:, k])
+        vel.append(z[3:6])
+    res.append(spec.terminal(z, p, P[:, N]))
+    r, v = ca.vertcat(*res), ca.vertcat(*vel)
+    f = ca.Function("ref", [U], [r, ca.jacobian(r, U), v, ca.jacobian(v, U)])
+    r_, J, v_, Jv = (np.array(x) for x in f(W))
+    J, Jv = J * rti._scale, Jv * rti._scale
+    H = J.T @ J
+    A = np.zeros((N, nu * N))
+    for k in range(N):
+        Jk = Jv[3 * k:3 * k + 3]
+        H += 2 * max(lam[k], 0.0) * Jk.T @ Jk
+        A[k] = 2 * v_[3 * k:3 * k + 3, 0] @ Jk
+    return H, J.T @ r_[:, 0], A
+
+
+def _qp_inputs(rti):
+    q = rti._qp["hard"].ins
+    return q["h"].reshape(rti.nU, rti.nU, order="F").copy(), q["g"].copy(), q["a"].reshape(rti.N, rti.nU,
+                                                                                           order="F").copy()
+
+
+def test_condensed_qp_data_equals_casadi_jacobians():
+    """The packed blocks, their unpacking (C kernel and numpy) and H, g, A against CasADi's Jacobians."""
+    from baselines.nmpc import FollowerNmpc, NmpcWeights
+    from formation_env.dynamics import QuadrotorParams, hover_state
+
+    ctrl = FollowerNmpc(QuadrotorParams(), [0.0, -1.0, 0.0], NmpcWeights(q_A=1000.0))
+    rti = ctrl.solver._rti
+    assert rti._kernel is not None
+    rng = np.random.default_rng(3)
+    xi = hover_state((0.3, 1.35, 0.15))
+    xi[3:6] = [0.4, -0.2, 0.1]
+    ctrl.solve(xi, [0.2, -0.8, 0.1], [0.05, 0, 0], [0.05, 0, 0])  # a plan that is not hover
+    e0 = ctrl.chi_hat - np.array([0.25, -0.9, 0.05])
+    z0, p, P = np.concatenate([xi, e0]), np.r_[0.05, 0, 0, 0.05, 0, 0, ctrl.chi_hat], np.zeros((0, ctrl.horizon + 1))
+    W = rti.to_w(ctrl.solver.U + 0.01 * rng.standard_normal(rti.nU))
+    lam = rng.uniform(0.0, 2.0, rti.N)
+    rti.set_problem(z0, p, P)
+    rti._qp_data(W, lam)
+    rti._hessian()
+    H, g, A = _qp_inputs(rti)
+    H_ref, g_ref, A_ref = _reference_qp(rti, z0, p, P, W, lam)
+    np.testing.assert_allclose(H, H_ref, rtol=0, atol=1e-9 * np.abs(H_ref).max())
+    np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-9 * np.abs(g_ref).max())
+    np.testing.assert_allclose(A, A_ref, rtol=0, atol=1e-9 * np.abs(A_ref).max())
+    rti._qp["hard"].ins["h"][:] = np.nan
+    rti._hessian_numpy()
+    H_np, g_np, A_np = _qp_inputs(rti)
+    np.testing.assert_allclose(H_np, H, rtol=0, atol=1e-12 * np.abs(H).max())
+    np.testing.assert_allclose(g_np, g, rtol=0, atol=1e-12 * np.abs(g).max())
+    np.testing.assert_array_equal(A_np, A)

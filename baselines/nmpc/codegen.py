@@ -165,7 +165,41 @@ void gn_hessian(int nr, int nc, int n, const double* J, const double* r, const i
     }
   }
 }
+/* The condensed QP's matrices arrive packed (``rti._packed``): block b of a table (first row, rows, columns) is
+   rows x columns, dense column-major, at rows first row .. of columns 0 .. columns - 1 of its matrix, the blocks
+   one after the other. gn_qp unpacks J, C and the speed rows A (only the blocks are written: the structural zeros
+   of the dense matrices stay as they were allocated) and forms H and g with gn_hessian. */
+struct gn_qp_args {
+  int nr, nc, n, na, nbj, nbc, nba, unused;
+  const int *tj, *tc, *ta, *rs, *cs;
+  const double *Jp, *Cp, *Ap, *r;
+  double *J, *C, *A, *H, *g;
+};
+static void unpack_blocks(int nb, const int* table, const double* packed, int ld, double* dense) {
+  for (int b = 0; b < nb; ++b) {
+    int row0 = table[3 * b], rows = table[3 * b + 1], cols = table[3 * b + 2];
+    for (int c = 0; c < cols; ++c, packed += rows) {
+      double* out = dense + row0 + (long)c * ld;
+      for (int k = 0; k < rows; ++k) out[k] = packed[k];
+    }
+  }
+}
+void gn_qp(const struct gn_qp_args* a) {
+  unpack_blocks(a->nbj, a->tj, a->Jp, a->nr, a->J);
+  unpack_blocks(a->nbc, a->tc, a->Cp, a->nc, a->C);
+  unpack_blocks(a->nba, a->ta, a->Ap, a->na, a->A);
+  gn_hessian(a->nr, a->nc, a->n, a->J, a->r, a->rs, a->C, a->cs, a->H, a->g);
+}
 """
+
+
+class GnQpArgs(ctypes.Structure):
+    """The arguments of ``gn_qp`` (``struct gn_qp_args``): sizes, block tables, packed inputs, dense outputs."""
+
+    _fields_ = ([(name, ctypes.c_int) for name in ("nr", "nc", "n", "na", "nbj", "nbc", "nba", "unused")]
+                + [(name, ctypes.POINTER(ctypes.c_int)) for name in ("tj", "tc", "ta", "rs", "cs")]
+                + [(name, ctypes.POINTER(ctypes.c_double))
+                   for name in ("Jp", "Cp", "Ap", "r", "J", "C", "A", "H", "g")])
 _KERNEL = None
 
 
@@ -176,6 +210,18 @@ def gn_kernel(build_info: dict | None = None):
     Hessian with numpy); also None, silently, when there is no C compiler. ``build_info`` receives
     ``kernel_cached`` ("memory", "disk" or "no") and ``kernel_library`` (its path).
     """
+    lib = _kernel_library(build_info)
+    return None if lib is None else lib.gn_hessian
+
+
+def gn_qp_kernel(build_info: dict | None = None):
+    """``gn_qp`` of the same library as ``gn_kernel``: called with a pointer to a ``GnQpArgs``, it unpacks the
+    condensed QP's packed blocks and forms H and g. None exactly when ``gn_kernel`` is None."""
+    lib = _kernel_library(build_info)
+    return None if lib is None else lib.gn_qp
+
+
+def _kernel_library(build_info: dict | None):
     global _KERNEL
     if _KERNEL is not None:
         if build_info is not None:
@@ -191,25 +237,28 @@ def gn_kernel(build_info: dict | None = None):
         _run_compiler([cc, *KERNEL_CFLAGS, "-o", out.name, "gn_kernel.c"], cwd=out.parent, what="gn_kernel.c")
 
     try:
-        fun, cached, lib = _cached_library(f"gn_kernel_{key}.so", build, _load_kernel)
+        lib, cached, path = _cached_library(f"gn_kernel_{key}.so", build, _load_kernel)
     except RuntimeError as err:
-        warnings.warn(f"the Gauss-Newton kernel is not available, using numpy: {err}", stacklevel=2)
+        warnings.warn(f"the Gauss-Newton kernel is not available, using numpy: {err}", stacklevel=3)
         return None
     if build_info is not None:
-        build_info.update(kernel_cached=cached, kernel_library=str(lib))
-    _KERNEL = fun
-    return fun
+        build_info.update(kernel_cached=cached, kernel_library=str(path))
+    _KERNEL = lib
+    return lib
 
 
-def _load_kernel(path: Path):
+def _load_kernel(path: Path) -> ctypes.CDLL:
     try:
-        fun = ctypes.CDLL(str(path)).gn_hessian
-    except AttributeError as err:  # a library without the symbol
-        raise OSError(f"{path} has no gn_hessian: {err}") from err
-    fun.restype = None
+        lib = ctypes.CDLL(str(path))
+        hessian, qp = lib.gn_hessian, lib.gn_qp
+    except AttributeError as err:  # a library without the symbols
+        raise OSError(f"{path} has no gn_hessian / gn_qp: {err}") from err
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-    fun.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ip, dp, ip, dp, dp]
-    return fun
+    hessian.restype = None
+    hessian.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ip, dp, ip, dp, dp]
+    qp.restype = None
+    qp.argtypes = [ctypes.POINTER(GnQpArgs)]
+    return lib
 
 
 # ------------------------------------------------------------------------------------------------------ the cache

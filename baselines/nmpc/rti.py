@@ -43,9 +43,25 @@ import casadi as ca
 import numpy as np
 
 from baselines.nmpc.buffers import BufferedFunction
-from baselines.nmpc.codegen import compile_function, gn_kernel
+from baselines.nmpc.codegen import GnQpArgs, compile_function, gn_qp_kernel
 from baselines.nmpc.model import INPUT_DIM
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
+
+
+def _packed(blocks: list[tuple[int, int, list]]) -> tuple[ca.MX, np.ndarray]:
+    """Blocks (first row, rows, [column-major parts side by side]) as one vector of their dense nonzeros, and the
+    table (first row, rows, columns) per block that ``codegen.gn_qp_kernel`` / ``_unpack_index`` read."""
+    vectors, table = [], []
+    for row0, rows, parts in blocks:
+        vectors += [ca.vec(ca.densify(part)) for part in parts]
+        table.append((row0, rows, sum(part.shape[1] for part in parts)))
+    return ca.vertcat(*vectors), np.ascontiguousarray(table, dtype=np.int32).reshape(-1, 3)
+
+
+def _unpack_index(table: np.ndarray, ld: int) -> np.ndarray:
+    """Flat column-major indices (leading dimension ``ld``) of the packed blocks' entries, in packed order."""
+    index = [(row0 + np.arange(rows))[None, :] + ld * np.arange(cols)[:, None] for row0, rows, cols in table]
+    return np.concatenate([i.ravel() for i in index]) if index else np.zeros(0, dtype=np.intp)
 
 
 @dataclass
@@ -117,16 +133,34 @@ class CondensedRti:
         self._data = BufferedFunction(qp_data)
         shared = {name: self._data.ins[name] for name in ("z0", "p", "P")}
         self._merit = BufferedFunction(merit, shared)
+        # the dense J, Jc and speed rows A (N x nU, the hard QP's "a") that the packed blocks are unpacked into;
+        # their structural zeros are never written
+        self._dense = {"J": np.zeros(self._nr * self.nU), "Jc": np.zeros(self._nc * self.nU),
+                       "a": np.zeros(self.N * self.nU)}
         self._build_qps()
-        self._kernel = gn_kernel(build_info) if self.compiled else None
-        if self._kernel is not None:
-            ptr, dbl = ctypes.POINTER, ctypes.c_double
-            out, h = self._data.outs, self._qp["hard"].ins
-            self._kargs = (ctypes.c_int(self._nr), ctypes.c_int(self._nc), ctypes.c_int(self.nU),
-                           out["J"].ctypes.data_as(ptr(dbl)), out["r"].ctypes.data_as(ptr(dbl)),
-                           self._rs.ctypes.data_as(ptr(ctypes.c_int)), out["Jc"].ctypes.data_as(ptr(dbl)),
-                           self._cs.ctypes.data_as(ptr(ctypes.c_int)), h["h"].ctypes.data_as(ptr(dbl)),
-                           h["g"].ctypes.data_as(ptr(dbl)))
+        self._kernel = gn_qp_kernel(build_info) if self.compiled else None
+        self._kargs = self._kernel_args() if self._kernel is not None else None
+        self._unpack: dict[str, np.ndarray] | None = None  # numpy: the packed blocks' places (built on first use)
+
+    def _kernel_args(self) -> ctypes.pointer:
+        """A pointer to the ``GnQpArgs`` of this problem (the buffers are only ever written in place)."""
+        ptr, dbl, cint = ctypes.POINTER, ctypes.c_double, ctypes.c_int
+        out, dense, h = self._data.outs, self._dense, self._qp["hard"].ins
+
+        def ints(a):
+            return a.ctypes.data_as(ptr(cint))
+
+        def dbls(a):
+            return a.ctypes.data_as(ptr(dbl))
+
+        args = GnQpArgs(nr=self._nr, nc=self._nc, n=self.nU, na=self.N, nbj=len(self._jtable),
+                        nbc=len(self._ctable), nba=len(self._atable), unused=0,
+                        tj=ints(self._jtable), tc=ints(self._ctable), ta=ints(self._atable), rs=ints(self._rs),
+                        cs=ints(self._cs), Jp=dbls(out["Jb"]), Cp=dbls(out["Jcb"]), Ap=dbls(out["ab"]),
+                        r=dbls(out["r"]), J=dbls(dense["J"]), C=dbls(dense["Jc"]), A=dbls(dense["a"]),
+                        H=dbls(h["h"]), g=dbls(h["g"]))
+        self._kargs_keep = args  # the pointer does not keep the structure alive
+        return ctypes.pointer(args)
 
     # ------------------------------------------------------------------------------------------------ inputs
     def _input_map(self, w):
@@ -188,27 +222,29 @@ class CondensedRti:
         lam = ca.MX.sym("lam", N)
         dS = ca.MX.sym("dS", N)
         scale = ca.DM(self._scale)
-        res, jrows, crow, cval, curv, jvs, vs = [], [], [], [], [], [], []
+        res, jblocks, ablocks, cval, cblocks, jvs, vs = [], [], [], [], [], [], []
         zk = z0
         S = None
+        row = 0
         for k in range(N):
             uk = U[k * nu:(k + 1) * nu]
             rk, Rz, Ru = rj(zk, uk, p, P[:, k])
-            pad = ca.MX(rk.shape[0], nu * (N - k - 1))
-            block = ca.horzcat(ca.mtimes(Rz, S), Ru, pad) if S is not None else ca.horzcat(Ru, pad)
+            # stage k's rows of J: [Rz_k S_k, Ru_k] (its columns 0 .. nu (k + 1) - 1; zero to the right)
+            parts = [Ru] if S is None else [ca.mac(Rz, S, ca.MX.zeros(Rz.shape[0], S.shape[1])), Ru]
             res.append(rk)
-            jrows.append(block)
+            jblocks.append((row, rk.shape[0], parts))
+            row += rk.shape[0]
             zk, A, B = fj(zk, uk, p, P[:, k], dS[k])
             S = ca.horzcat(ca.mtimes(A, S), B) if S is not None else B
             v = zk[3:6]
-            Jv = ca.horzcat(S[3:6, :], ca.MX(3, nu * (N - k - 1)))
+            Jv = S[3:6, :]  # 3 x nu (k + 1)
             cval.append(ca.dot(v, v))
-            crow.append(2 * ca.mtimes(v.T, Jv))
+            ablocks.append((k, 1, [ca.mac(2 * v.T, Jv, ca.MX.zeros(1, Jv.shape[1]))]))
             vs.append(v)
             jvs.append(Jv)
         rN_, RzN = tj(zk, p, P[:, N])
         res.append(rN_)
-        jrows.append(ca.mtimes(RzN, S))
+        jblocks.append((row, rN_.shape[0], [ca.mac(RzN, S, ca.MX.zeros(RzN.shape[0], S.shape[1]))]))
         r_all = ca.vertcat(*res)
         # Curvature added to Gauss-Newton, per predicted velocity v = v_{k+1} (one 3x3 weight W_k per stage):
         #   speed constraint ||v||^2 <= v_max^2 with multiplier lam_k:           a_k I,  a_k = 2 lam_k;
@@ -221,7 +257,7 @@ class CondensedRti:
             a_k = 2 * ca.fmax(lam[k], 0)
             v, Jv = vs[k], jvs[k]
             if mu is None or k + 1 >= N:
-                curv.append(ca.sqrt(a_k) * Jv)
+                cblocks.append((3 * k, 3, [ca.sqrt(a_k) * Jv]))
                 continue
             rho2 = ca.dot(v, v) + eps ** 2
             b_k = 0.5 * ca.fmax(mu[k + 1], 0) / ca.sqrt(rho2)
@@ -229,28 +265,29 @@ class CondensedRti:
             c_par = ca.sqrt(a_k + b_k * eps ** 2 / rho2)  # eigenvalue^(1/2) along v
             c2 = -b_k / (rho2 * (c_par + c1) + 1e-30)  # (c_par - c1) / ||v||^2, cancellation-free
             L = c1 * ca.MX.eye(3) + c2 * ca.mtimes(v, v.T)
-            curv.append(ca.mtimes(L, Jv))
-        J = ca.vertcat(*jrows)  # sparse (block lower triangular): products exploit it
-        Jc = ca.vertcat(*curv)
-        Arow = ca.vertcat(*crow)
+            cblocks.append((3 * k, 3, [ca.mac(L, Jv, ca.MX.zeros(3, Jv.shape[1]))]))
+        # J, Jc and the speed rows leave packed: their nonzero blocks one after the other, each dense column-major
+        # (no transposes, no padding); the kernel (codegen.gn_qp_kernel) unpacks them into the dense matrices the
+        # QP reads (whose structural zeros are never written) and forms H and g (see ``_hessian``).
+        Jb, self._jtable = _packed(jblocks)
+        Jcb, self._ctable = _packed(cblocks)
+        Ab, self._atable = _packed(ablocks)
         uba = self.speed_limit ** 2 - ca.vertcat(*cval)
         # eq. 4 is the box lb_w <= w <= ub_w in these coordinates: in scaled step units
         lbx = (ca.DM(np.tile(self._lb_w, N)) - U) / scale
         ubx = (ca.DM(np.tile(self._ub_w, N)) - U) / scale
         # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
-        J, Jc, Arow, uba, lbx, ubx, r_all = ca.substitute([J, Jc, Arow, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
-        # J and Jc leave as dense column-major blocks; H = J^T J + Jc^T Jc and g = J^T r are formed by a small C
-        # kernel (gn_kernel) that uses their block-lower-triangular structure: column j (input stage j // 4) is
-        # zero above row rs[j] (resp. cs[j]), so every entry of H is one contiguous dot product.
+        Jb, Jcb, Ab, uba, lbx, ubx, r_all = ca.substitute([Jb, Jcb, Ab, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
+        # H = J^T J + Jc^T Jc and g = J^T r use the block-lower-triangular structure: column j (input stage
+        # j // 4) is zero above row rs[j] (resp. cs[j]), so every entry of H is one contiguous dot product.
         nr_stage = res[0].shape[0]
-        self._nr, self._nc = r_all.shape[0], Jc.shape[0]
+        self._nr, self._nc = r_all.shape[0], 3 * N
         stage_of_col = np.arange(nu * N) // nu
         self._rs = np.ascontiguousarray(stage_of_col * nr_stage, dtype=np.int32)
         self._cs = np.ascontiguousarray(stage_of_col * 3, dtype=np.int32)
         return ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
-                           [ca.densify(J), ca.densify(Jc), r_all, ca.densify(Arow), uba, lbx, ubx,
-                            ca.dot(r_all, r_all)],
-                           ["z0", "U", "p", "P", "lam"], ["J", "Jc", "r", "a", "uba", "lbx", "ubx", "cost"])
+                           [Jb, Jcb, r_all, Ab, uba, lbx, ubx, ca.dot(r_all, r_all)],
+                           ["z0", "U", "p", "P", "lam"], ["Jb", "Jcb", "r", "ab", "uba", "lbx", "ubx", "cost"])
 
     def _build_merit(self) -> ca.Function:
         """phi's parts at a plan U, without derivatives: the cost ||r||^2 and the predicted ||v_{k+1}||^2."""
@@ -281,7 +318,8 @@ class CondensedRti:
         hard = ca.conic("qp_hard", o.qp_solver, {"h": ca.Sparsity.dense(nU, nU), "a": ca.Sparsity.dense(N, nU)}, opts)
         soft = ca.conic("qp_soft", o.qp_solver, {"h": ca.Sparsity.dense(nw, nw), "a": ca.Sparsity.dense(N, nw)}, opts)
         out = self._data.outs
-        hard_in = {name: out[name] for name in ("a", "uba", "lbx", "ubx")}
+        hard_in = {name: out[name] for name in ("uba", "lbx", "ubx")}
+        hard_in["a"] = self._dense["a"]
         hard_in.update(h=np.zeros(nU * nU), g=np.zeros(nU), lba=np.full(N, -np.inf))
         soft_in = {"h": np.zeros(nw * nw), "g": np.zeros(nw), "a": np.zeros(N * nw), "uba": np.zeros(N),
                    "lba": np.full(N, -np.inf), "lbx": np.zeros(nw), "ubx": np.zeros(nw)}
@@ -311,13 +349,23 @@ class CondensedRti:
         return cost + self.penalty(out["vsq"]), cost, out["vsq"]
 
     def _hessian(self) -> None:
-        """H = J^T J + Jc^T Jc and g = J^T r into the hard QP's inputs (C kernel, or numpy without a compiler)."""
+        """Unpack J, Jc and the speed rows A (into the hard QP's "a"); H = J^T J + Jc^T Jc and g = J^T r into the
+        hard QP's inputs (C kernel, or numpy without a compiler)."""
         if self._kernel is not None:
-            self._kernel(*self._kargs)
-            return
-        out, nU, q = self._data.outs, self.nU, self._qp["hard"].ins
-        J = out["J"].reshape(nU, self._nr).T
-        Jc = out["Jc"].reshape(nU, self._nc).T
+            self._kernel(self._kargs)
+        else:
+            self._hessian_numpy()
+
+    def _hessian_numpy(self) -> None:
+        """``_hessian`` in numpy (no compiler or no kernel)."""
+        out, dense, nU, q = self._data.outs, self._dense, self.nU, self._qp["hard"].ins
+        if self._unpack is None:
+            self._unpack = {"J": _unpack_index(self._jtable, self._nr), "Jc": _unpack_index(self._ctable, self._nc),
+                            "a": _unpack_index(self._atable, self.N)}
+        for name, packed in (("J", "Jb"), ("Jc", "Jcb"), ("a", "ab")):
+            dense[name][self._unpack[name]] = out[packed]
+        J = dense["J"].reshape(nU, self._nr).T
+        Jc = dense["Jc"].reshape(nU, self._nc).T
         q["h"][:] = (J.T @ J + Jc.T @ Jc).ravel(order="F")
         q["g"][:] = J.T @ out["r"]
 
@@ -331,7 +379,7 @@ class CondensedRti:
         H[nU:, nU:] = np.eye(N) * o.slack_l2
         q["g"][:nU] = hard["g"]
         q["g"][nU:] = o.slack_l1
-        A[:, :nU] = out["a"].reshape(N, nU, order="F")
+        A[:, :nU] = self._dense["a"].reshape(N, nU, order="F")
         A[:, nU:] = -np.eye(N)
         q["uba"][:] = out["uba"]
         q["lbx"][:nU] = out["lbx"]
