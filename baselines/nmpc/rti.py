@@ -58,6 +58,24 @@ def _packed(blocks: list[tuple[int, int, list]]) -> tuple[ca.MX, np.ndarray]:
     return ca.vertcat(*vectors), np.ascontiguousarray(table, dtype=np.int32).reshape(-1, 3)
 
 
+def _live_states(A: ca.SX, outputs: list[ca.SX], needed) -> list[int]:
+    """The states whose sensitivities the condensed QP needs: those that the ``outputs`` (Jacobians by the state)
+    or the ``needed`` states depend on, directly or through the dynamics (``A`` = d z_next / d z), in order.
+
+    The others (the position, which no cost, constraint or other state depends on) have exactly zero effect on J,
+    the curvature rows and the speed rows; leaving them out of the forward sensitivities S_k = d z_k / dU removes
+    their rows from every product A_k S_k."""
+    dep_a = np.array(ca.DM(A.sparsity(), 1)) != 0  # dep_a[i, j]: z_next[i] depends on z[j]
+    live = set(needed)
+    for jac in outputs:
+        live |= set(np.flatnonzero((np.array(ca.DM(jac.sparsity(), 1)) != 0).any(axis=0)).tolist())
+    while True:
+        grown = live | set(np.flatnonzero(dep_a[sorted(live)].any(axis=0)).tolist())
+        if grown == live:
+            return sorted(live)
+        live = grown
+
+
 def _unpack_index(table: np.ndarray, ld: int) -> np.ndarray:
     """Flat column-major indices (leading dimension ``ld``) of the packed blocks' entries, in packed order."""
     index = [(row0 + np.arange(rows))[None, :] + ld * np.arange(cols)[:, None] for row0, rows, cols in table]
@@ -210,11 +228,15 @@ class CondensedRti:
         # the input Jacobians are taken in the QP's scaled step units (columns times the stage's scale), so the
         # sensitivities, J, the curvature and the speed rows come out scaled without a product with diag(scale)
         dw = ca.diag(ca.DM(self._scale[:nu]))
-        fj = ca.Function("fj", [z, w, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.mtimes(ca.jacobian(zn, w), dw)])
         r = spec.residual(z, u, ps, pk)
-        rj = ca.Function("rj", [z, w, ps, pk], [r, ca.jacobian(r, z), ca.mtimes(ca.jacobian(r, w), dw)])
         rN = spec.terminal(z, ps, pk)
-        tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, z)])
+        # the sensitivities are propagated only for the states that matter (see ``_live_states``: not the position)
+        live = _live_states(ca.jacobian(zn, z), [ca.jacobian(r, z), ca.jacobian(rN, z)], range(3, 6))
+        zl, znl = z[live], zn[live]
+        iv = live.index(3)  # v = z[3:6] is rows iv .. iv + 2 of the sensitivities
+        fj = ca.Function("fj", [z, w, ps, pk, ds], [zn, ca.jacobian(znl, zl), ca.mtimes(ca.jacobian(znl, w), dw)])
+        rj = ca.Function("rj", [z, w, ps, pk], [r, ca.jacobian(r, zl), ca.mtimes(ca.jacobian(r, w), dw)])
+        tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, zl)])
         z0 = ca.MX.sym("z0", nz)
         U = ca.MX.sym("U", nu * N)
         p = ca.MX.sym("p", spec.n_p)
@@ -237,7 +259,7 @@ class CondensedRti:
             zk, A, B = fj(zk, uk, p, P[:, k], dS[k])
             S = ca.horzcat(ca.mtimes(A, S), B) if S is not None else B
             v = zk[3:6]
-            Jv = S[3:6, :]  # 3 x nu (k + 1)
+            Jv = S[iv:iv + 3, :]  # d v_{k+1} / dU: 3 x nu (k + 1)
             cval.append(ca.dot(v, v))
             ablocks.append((k, 1, [ca.mac(2 * v.T, Jv, ca.MX.zeros(1, Jv.shape[1]))]))
             vs.append(v)
