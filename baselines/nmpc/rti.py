@@ -35,6 +35,7 @@ single-threaded on the shared two cores, hence the assembly in C; CasADi's own s
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -129,6 +130,7 @@ class CondensedRti:
     def __init__(self, spec: OcpSpec, options: SolverOptions, speed_limit: float, compiled: bool,
                  build_info: dict):
         self.spec, self.options, self.speed_limit = spec, options, float(speed_limit)
+        self._limit_sq = self.speed_limit ** 2
         self.N, self.nu = spec.horizon, INPUT_DIM
         self.nU = self.N * self.nu
         self.compiled = compiled
@@ -189,10 +191,13 @@ class CondensedRti:
     def to_w(self, U: np.ndarray) -> np.ndarray:
         """Physical plan (N * 4) -> w coordinates, projected into the box (i.e. U into eq. 4's set)."""
         lim = self.spec.limits
-        W = np.minimum(np.maximum(np.asarray(U, dtype=np.float64), self._lb_u_all), self._ub_u_all)
+        W = np.maximum(np.asarray(U, dtype=np.float64), self._lb_u_all)
+        np.minimum(W, self._ub_u_all, out=W)
         plan = W.reshape(-1, INPUT_DIM)  # a view: the thrust is clipped, the torques are divided in place
         bound = np.maximum(plan[:, 0] * lim.lever, 1e-12)[:, None]
-        plan[:, 1:3] = np.minimum(np.maximum(plan[:, 1:3] / bound, -1.0), 1.0)
+        s = plan[:, 1:3] / bound
+        np.minimum(np.maximum(s, -1.0, out=s), 1.0, out=s)
+        plan[:, 1:3] = s
         return W
 
     def to_u(self, W: np.ndarray) -> np.ndarray:
@@ -350,10 +355,9 @@ class CondensedRti:
     # ------------------------------------------------------------------------------------------------ runtime
     def penalty(self, vsq: np.ndarray) -> float:
         """The merit's speed penalty 2 sum_k (rho1 s_k + rho2 s_k^2 / 2), s_k = max(0, ||v_{k+1}||^2 - v_lim^2)."""
-        s = vsq - self.speed_limit ** 2
-        if s.max() <= 0.0:  # the usual case: inside the limit
+        if vsq.max() <= self._limit_sq:  # the usual case: inside the limit (NaN goes on, and gives NaN)
             return 0.0
-        s = np.maximum(s, 0.0)
+        s = np.maximum(vsq - self._limit_sq, 0.0)
         return float(2.0 * (self.options.slack_l1 * s.sum() + 0.5 * self.options.slack_l2 * (s @ s)))
 
     def set_problem(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> None:
@@ -413,7 +417,7 @@ class CondensedRti:
         """Solve one QP; (x, lam_a, objective) or None when it failed or returned non-finite values."""
         qp = self._qp[key]
         out = qp()
-        if not (np.all(np.isfinite(out["x"])) and qp.stats().get("success", True)):
+        if not (np.isfinite(out["x"]).all() and qp.stats().get("success", True)):
             return None
         return out["x"], out["lam_a"], float(out["cost"][0])
 
@@ -423,7 +427,7 @@ class CondensedRti:
         ins["U"][:] = U
         ins["lam"][:] = lam
         out = self._data()
-        return float(out["cost"][0]), self.speed_limit ** 2 - out["uba"]
+        return float(out["cost"][0]), self._limit_sq - out["uba"]
 
     def iterate(self, U: np.ndarray, lam: np.ndarray, line_search: bool = True) -> dict | None:
         """One line-searched Gauss-Newton step from plan U (w coordinates; problem from ``set_problem``).
@@ -439,7 +443,7 @@ class CondensedRti:
         cost0, vsq0 = self._qp_data(U, lam)
         phi0 = cost0 + self.penalty(vsq0)
         self._hessian()
-        soft = bool(np.max(vsq0) > self.speed_limit ** 2)
+        soft = bool(vsq0.max() > self._limit_sq)
         step = None if soft else self._qp_step("hard")
         if step is None:  # over the limit, or the hard rows are infeasible: the soft QP (exact penalty)
             soft = True
@@ -456,7 +460,8 @@ class CondensedRti:
         converged = pred <= o.kkt_tol * (1.0 + abs(phi0))
         alpha, accepted = 1.0, False
         while True:
-            U_try = np.minimum(np.maximum(U + alpha * dU, self._lb_all), self._ub_all)  # DAQP's box, rounding
+            U_try = U + dU if alpha == 1.0 else U + alpha * dU
+            np.minimum(np.maximum(U_try, self._lb_all, out=U_try), self._ub_all, out=U_try)  # DAQP's box, rounding
             phi, cost, vsq = self.merit(U_try)
             if np.isfinite(phi) and (not line_search or phi <= phi0 - o.armijo * alpha * pred + tol):
                 accepted = True
@@ -473,14 +478,14 @@ class CondensedRti:
         else:
             ratio = (phi0 - phi) / (alpha * pred) if pred > tol else 1.0
             result = {"U": U_try, "lam": np.maximum(lam + alpha * (lam_qp[: self.N] - lam), 0.0), "alpha": alpha,
-                      "phi": phi, "ratio": float(ratio), "step_inf": float(np.max(np.abs(alpha * x[: self.nU]))),
+                      "phi": phi, "ratio": float(ratio), "step_inf": alpha * float(np.abs(x[: self.nU]).max()),
                       "vsq": vsq, "cost": cost}
         result.update(phi0=phi0, pred=pred, soft=soft, converged=converged, accepted=accepted)
         return result
 
     def speed_excess(self, vsq: np.ndarray) -> float:
         """max_k ||v_{k+1}|| - v_max of a plan [m/s] (negative: inside the speed limit of eq. 3)."""
-        return float(np.sqrt(max(float(np.max(vsq)), 0.0)) - self.spec.v_max)
+        return math.sqrt(max(float(vsq.max()), 0.0)) - self.spec.v_max
 
     def _trusted(self, it: dict) -> bool:
         """The judge of a single real-time iteration: converged, or a full step that the model predicted and that

@@ -109,7 +109,7 @@ class OcpSolver:
         P = np.asarray(P, dtype=np.float64).reshape(self.spec.n_pk, self.N + 1)
         self._count("solves")
         t0 = time.perf_counter()
-        if not (np.all(np.isfinite(z0)) and np.all(np.isfinite(p)) and np.all(np.isfinite(P))):
+        if not (np.isfinite(z0).all() and np.isfinite(p).all() and np.isfinite(P).all()):
             outcome = {"rung": "fallback", "reason": "non_finite_input"}
         else:
             try:
