@@ -59,6 +59,27 @@ def _packed(blocks: list[tuple[int, int, list]]) -> tuple[ca.MX, np.ndarray]:
     return ca.vertcat(*vectors), np.ascontiguousarray(table, dtype=np.int32).reshape(-1, 3)
 
 
+class _ColumnProducts:
+    """M X for a stage matrix M (fixed sparsity) and a dense X, as a loop over X's columns of one generated function
+    of M's sparsity (``map``, M shared): each column product is unrolled over M's nonzeros, where the generic
+    sparse product (``casadi_mtimes``) spends most of its time on index arithmetic. Same sums in the same order."""
+
+    def __init__(self):
+        self._column: dict[tuple, ca.Function] = {}
+        self._maps: dict[tuple, ca.Function] = {}
+
+    def __call__(self, M: ca.MX, X: ca.MX) -> ca.MX:
+        sp = M.sparsity()
+        key = (sp.size1(), sp.size2(), tuple(sp.colind()), tuple(sp.row()))
+        if key not in self._column:
+            Ms, x = ca.SX.sym("M", sp), ca.SX.sym("x", sp.size2())
+            self._column[key] = ca.Function(f"col{len(self._column)}", [Ms, x], [ca.mtimes(Ms, x)])
+        n = X.shape[1]
+        if (key, n) not in self._maps:
+            self._maps[key, n] = self._column[key].map(n, [True, False], [False])
+        return self._maps[key, n](M, X)
+
+
 def _live_states(A: ca.SX, outputs: list[ca.SX], needed) -> list[int]:
     """The states whose sensitivities the condensed QP needs: those that the ``outputs`` (Jacobians by the state)
     or the ``needed`` states depend on, directly or through the dynamics (``A`` = d z_next / d z), in order.
@@ -251,18 +272,19 @@ class CondensedRti:
         scale = ca.DM(self._scale)
         res, jblocks, ablocks, cval, cblocks, jvs, vs = [], [], [], [], [], [], []
         zk = z0
-        S = None
+        S = None  # d z_k / dU of the live states, dense
         row = 0
+        by_columns = _ColumnProducts()
         for k in range(N):
             uk = U[k * nu:(k + 1) * nu]
             rk, Rz, Ru = rj(zk, uk, p, P[:, k])
             # stage k's rows of J: [Rz_k S_k, Ru_k] (its columns 0 .. nu (k + 1) - 1; zero to the right)
-            parts = [Ru] if S is None else [ca.mac(Rz, S, ca.MX.zeros(Rz.shape[0], S.shape[1])), Ru]
+            parts = [Ru] if S is None else [by_columns(Rz, S), Ru]
             res.append(rk)
             jblocks.append((row, rk.shape[0], parts))
             row += rk.shape[0]
             zk, A, B = fj(zk, uk, p, P[:, k], dS[k])
-            S = ca.horzcat(ca.mtimes(A, S), B) if S is not None else B
+            S = ca.densify(B) if S is None else ca.horzcat(by_columns(A, S), ca.densify(B))
             v = zk[3:6]
             Jv = S[iv:iv + 3, :]  # d v_{k+1} / dU: 3 x nu (k + 1)
             cval.append(ca.dot(v, v))
@@ -271,7 +293,7 @@ class CondensedRti:
             jvs.append(Jv)
         rN_, RzN = tj(zk, p, P[:, N])
         res.append(rN_)
-        jblocks.append((row, rN_.shape[0], [ca.mac(RzN, S, ca.MX.zeros(RzN.shape[0], S.shape[1]))]))
+        jblocks.append((row, rN_.shape[0], [by_columns(RzN, S)]))
         r_all = ca.vertcat(*res)
         # Curvature added to Gauss-Newton, per predicted velocity v = v_{k+1} (one 3x3 weight W_k per stage):
         #   speed constraint ||v||^2 <= v_max^2 with multiplier lam_k:           a_k I,  a_k = 2 lam_k;
