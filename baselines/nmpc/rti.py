@@ -59,6 +59,21 @@ def _packed(blocks: list[tuple[int, int, list]]) -> tuple[ca.MX, np.ndarray]:
     return ca.vertcat(*vectors), np.ascontiguousarray(table, dtype=np.int32).reshape(-1, 3)
 
 
+def _stage_function(name: str, inputs: list, values: list, jacobians: list, split: bool):
+    """``(*inputs) -> (*values, *jacobians)`` as one Function, or (``split``) as a wrapper of two, one for the values
+    and one for the Jacobians: the reverse-mode derivative of the values (``mu`` = d cost / d s of the leader)
+    then runs through the values alone, where that of the joint function would differentiate the Jacobians as
+    well (with zero seeds, at the cost of a second-order sweep through the RK4 integrator)."""
+    if not split:
+        return ca.Function(name, inputs, [*values, *jacobians])
+    value_f = ca.Function(f"{name}_value", inputs, values)
+    jacobian_f = ca.Function(f"{name}_jac", inputs, jacobians)
+
+    def call(*args):
+        return (*value_f.call(list(args)), *jacobian_f.call(list(args)))
+    return call
+
+
 class _ColumnProducts:
     """M X for a stage matrix M (fixed sparsity) and a dense X, as a loop over X's columns of one generated function
     of M's sparsity (``map``, M shared): each column product is unrolled over M's nonzeros, where the generic
@@ -260,9 +275,11 @@ class CondensedRti:
         live = _live_states(ca.jacobian(zn, z), [ca.jacobian(r, z), ca.jacobian(rN, z)], range(3, 6))
         zl, znl = z[live], zn[live]
         iv = live.index(3)  # v = z[3:6] is rows iv .. iv + 2 of the sensitivities
-        fj = ca.Function("fj", [z, w, ps, pk, ds], [zn, ca.jacobian(znl, zl), ca.mtimes(ca.jacobian(znl, w), dw)])
-        rj = ca.Function("rj", [z, w, ps, pk], [r, ca.jacobian(r, zl), ca.mtimes(ca.jacobian(r, w), dw)])
-        tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, zl)])
+        fj = _stage_function("fj", [z, w, ps, pk, ds], [zn], [ca.jacobian(znl, zl), ca.mtimes(ca.jacobian(znl, w), dw)],
+                             split=eps is not None)
+        rj = _stage_function("rj", [z, w, ps, pk], [r], [ca.jacobian(r, zl), ca.mtimes(ca.jacobian(r, w), dw)],
+                             split=eps is not None)
+        tj = _stage_function("tj", [z, ps, pk], [rN], [ca.jacobian(rN, zl)], split=eps is not None)
         z0 = ca.MX.sym("z0", nz)
         U = ca.MX.sym("U", nu * N)
         p = ca.MX.sym("p", spec.n_p)
