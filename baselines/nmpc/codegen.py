@@ -165,23 +165,36 @@ void gn_hessian(int nr, int nc, int n, const double* J, const double* r, const i
     }
   }
 }
-/* The condensed QP's matrices arrive packed (``rti._packed``): block b of a table (first row, rows, columns) is
-   rows x columns, dense column-major, at rows first row .. of columns 0 .. columns - 1 of its matrix, the blocks
-   one after the other. gn_qp unpacks J, C and the speed rows A (only the blocks are written: the structural zeros
-   of the dense matrices stay as they were allocated) and forms H and g with gn_hessian. */
+/* The condensed QP's matrices arrive packed (``rti._packed``): block b of a table (first row, rows, first
+   column, columns) is rows x columns, dense column-major, at those rows and columns of its matrix, the blocks one
+   after the other. gn_qp unpacks J, C and the speed rows A (only the blocks are written: the structural zeros of
+   the dense matrices stay as they were allocated), forms H and g with gn_hessian, and adds the input-only
+   residual rows (their blocks Gh, residuals rh at the blocks' first rows): H += Gh^T Gh, g += Gh^T rh. */
 struct gn_qp_args {
-  int nr, nc, n, na, nbj, nbc, nba, unused;
-  const int *tj, *tc, *ta, *rs, *cs;
-  const double *Jp, *Cp, *Ap, *r;
+  int nr, nc, n, na, nbj, nbc, nba, nbh;
+  const int *tj, *tc, *ta, *th, *rs, *cs;
+  const double *Jp, *Cp, *Ap, *Hp, *r, *rh;
   double *J, *C, *A, *H, *g;
 };
 static void unpack_blocks(int nb, const int* table, const double* packed, int ld, double* dense) {
   for (int b = 0; b < nb; ++b) {
-    int row0 = table[3 * b], rows = table[3 * b + 1], cols = table[3 * b + 2];
+    int row0 = table[4 * b], rows = table[4 * b + 1], col0 = table[4 * b + 2], cols = table[4 * b + 3];
     for (int c = 0; c < cols; ++c, packed += rows) {
-      double* out = dense + row0 + (long)c * ld;
+      double* out = dense + row0 + (long)(col0 + c) * ld;
       for (int k = 0; k < rows; ++k) out[k] = packed[k];
     }
+  }
+}
+static void add_blocks(int nb, const int* table, const double* packed, const double* r, int n, double* H, double* g) {
+  for (int b = 0; b < nb; ++b) {
+    int row0 = table[4 * b], rows = table[4 * b + 1], col0 = table[4 * b + 2], cols = table[4 * b + 3];
+    for (int i = 0; i < cols; ++i) {
+      const double* Gi = packed + (long)i * rows;
+      g[col0 + i] += dot_from(Gi, r + row0, 0, rows);
+      for (int j = 0; j < cols; ++j)
+        H[col0 + i + (long)(col0 + j) * n] += dot_from(Gi, packed + (long)j * rows, 0, rows);
+    }
+    packed += (long)rows * cols;
   }
 }
 void gn_qp(const struct gn_qp_args* a) {
@@ -189,6 +202,7 @@ void gn_qp(const struct gn_qp_args* a) {
   unpack_blocks(a->nbc, a->tc, a->Cp, a->nc, a->C);
   unpack_blocks(a->nba, a->ta, a->Ap, a->na, a->A);
   gn_hessian(a->nr, a->nc, a->n, a->J, a->r, a->rs, a->C, a->cs, a->H, a->g);
+  add_blocks(a->nbh, a->th, a->Hp, a->rh, a->n, a->H, a->g);
 }
 """
 
@@ -196,10 +210,10 @@ void gn_qp(const struct gn_qp_args* a) {
 class GnQpArgs(ctypes.Structure):
     """The arguments of ``gn_qp`` (``struct gn_qp_args``): sizes, block tables, packed inputs, dense outputs."""
 
-    _fields_ = ([(name, ctypes.c_int) for name in ("nr", "nc", "n", "na", "nbj", "nbc", "nba", "unused")]
-                + [(name, ctypes.POINTER(ctypes.c_int)) for name in ("tj", "tc", "ta", "rs", "cs")]
+    _fields_ = ([(name, ctypes.c_int) for name in ("nr", "nc", "n", "na", "nbj", "nbc", "nba", "nbh")]
+                + [(name, ctypes.POINTER(ctypes.c_int)) for name in ("tj", "tc", "ta", "th", "rs", "cs")]
                 + [(name, ctypes.POINTER(ctypes.c_double))
-                   for name in ("Jp", "Cp", "Ap", "r", "J", "C", "A", "H", "g")])
+                   for name in ("Jp", "Cp", "Ap", "Hp", "r", "rh", "J", "C", "A", "H", "g")])
 _KERNEL = None
 
 

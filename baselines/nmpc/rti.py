@@ -49,14 +49,15 @@ from baselines.nmpc.model import INPUT_DIM
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
 
 
-def _packed(blocks: list[tuple[int, int, list]]) -> tuple[ca.MX, np.ndarray]:
-    """Blocks (first row, rows, [column-major parts side by side]) as one vector of their dense nonzeros, and the
-    table (first row, rows, columns) per block that ``codegen.gn_qp_kernel`` / ``_unpack_index`` read."""
+def _packed(blocks: list[tuple[int, int, int, list]]) -> tuple[ca.MX, np.ndarray]:
+    """Blocks (first row, rows, first column, [column-major parts side by side]) as one vector of their dense
+    nonzeros, and the table (first row, rows, first column, columns) per block that ``codegen.gn_qp_kernel`` /
+    ``_unpack_index`` read."""
     vectors, table = [], []
-    for row0, rows, parts in blocks:
+    for row0, rows, col0, parts in blocks:
         vectors += [ca.vec(ca.densify(part)) for part in parts]
-        table.append((row0, rows, sum(part.shape[1] for part in parts)))
-    return ca.vertcat(*vectors), np.ascontiguousarray(table, dtype=np.int32).reshape(-1, 3)
+        table.append((row0, rows, col0, sum(part.shape[1] for part in parts)))
+    return ca.vertcat(*vectors) if vectors else ca.MX(0, 1), np.ascontiguousarray(table, dtype=np.int32).reshape(-1, 4)
 
 
 def _stage_function(name: str, inputs: list, values: list, jacobians: list, split: bool):
@@ -115,7 +116,8 @@ def _live_states(A: ca.SX, outputs: list[ca.SX], needed) -> list[int]:
 
 def _unpack_index(table: np.ndarray, ld: int) -> np.ndarray:
     """Flat column-major indices (leading dimension ``ld``) of the packed blocks' entries, in packed order."""
-    index = [(row0 + np.arange(rows))[None, :] + ld * np.arange(cols)[:, None] for row0, rows, cols in table]
+    index = [(row0 + np.arange(rows))[None, :] + ld * (col0 + np.arange(cols))[:, None]
+             for row0, rows, col0, cols in table]
     return np.concatenate([i.ravel() for i in index]) if index else np.zeros(0, dtype=np.intp)
 
 
@@ -192,7 +194,7 @@ class CondensedRti:
         # the dense J, Jc and speed rows A (N x nU, the hard QP's "a") that the packed blocks are unpacked into;
         # their structural zeros are never written
         self._dense = {"J": np.zeros(self._nr * self.nU), "Jc": np.zeros(self._nc * self.nU),
-                       "a": np.zeros(self.N * self.nU)}
+                       "a": np.zeros(self.N * self.nU), "Jh": np.zeros(self._nh * self.nU)}
         self._build_qps()
         self._kernel = gn_qp_kernel(build_info) if self.compiled else None
         self._kargs = self._kernel_args() if self._kernel is not None else None
@@ -210,11 +212,11 @@ class CondensedRti:
             return a.ctypes.data_as(ptr(dbl))
 
         args = GnQpArgs(nr=self._nr, nc=self._nc, n=self.nU, na=self.N, nbj=len(self._jtable),
-                        nbc=len(self._ctable), nba=len(self._atable), unused=0,
-                        tj=ints(self._jtable), tc=ints(self._ctable), ta=ints(self._atable), rs=ints(self._rs),
-                        cs=ints(self._cs), Jp=dbls(out["Jb"]), Cp=dbls(out["Jcb"]), Ap=dbls(out["ab"]),
-                        r=dbls(out["r"]), J=dbls(dense["J"]), C=dbls(dense["Jc"]), A=dbls(dense["a"]),
-                        H=dbls(h["h"]), g=dbls(h["g"]))
+                        nbc=len(self._ctable), nba=len(self._atable), nbh=len(self._htable),
+                        tj=ints(self._jtable), tc=ints(self._ctable), ta=ints(self._atable), th=ints(self._htable),
+                        rs=ints(self._rs), cs=ints(self._cs), Jp=dbls(out["Jb"]), Cp=dbls(out["Jcb"]),
+                        Ap=dbls(out["ab"]), Hp=dbls(out["Jhb"]), r=dbls(out["r"]), rh=dbls(out["rh"]),
+                        J=dbls(dense["J"]), C=dbls(dense["Jc"]), A=dbls(dense["a"]), H=dbls(h["h"]), g=dbls(h["g"]))
         self._kargs_keep = args  # the pointer does not keep the structure alive
         return ctypes.pointer(args)
 
@@ -277,8 +279,14 @@ class CondensedRti:
         iv = live.index(3)  # v = z[3:6] is rows iv .. iv + 2 of the sensitivities
         fj = _stage_function("fj", [z, w, ps, pk, ds], [zn], [ca.jacobian(znl, zl), ca.mtimes(ca.jacobian(znl, w), dw)],
                              split=eps is not None)
-        rj = _stage_function("rj", [z, w, ps, pk], [r], [ca.jacobian(r, zl), ca.mtimes(ca.jacobian(r, w), dw)],
-                             split=eps is not None)
+        # residual rows that depend on the state ("state rows") and those that depend on the input alone (e_u):
+        # the latter touch only their own stage's columns of J, so they are kept out of J (whose columns are
+        # dense tails) and added to H as one small block per stage
+        on_state = (np.array(ca.DM(ca.jacobian(r, z).sparsity(), 1)) != 0).any(axis=1)
+        rows_z, rows_u = np.flatnonzero(on_state).tolist(), np.flatnonzero(~on_state).tolist()
+        rz, ru = r[rows_z], r[rows_u]
+        rj = _stage_function("rj", [z, w, ps, pk], [r], [ca.jacobian(rz, zl), ca.mtimes(ca.jacobian(rz, w), dw),
+                                                          ca.mtimes(ca.jacobian(ru, w), dw)], split=eps is not None)
         tj = _stage_function("tj", [z, ps, pk], [rN], [ca.jacobian(rN, zl)], split=eps is not None)
         z0 = ca.MX.sym("z0", nz)
         U = ca.MX.sym("U", nu * N)
@@ -287,31 +295,39 @@ class CondensedRti:
         lam = ca.MX.sym("lam", N)
         dS = ca.MX.sym("dS", N)
         scale = ca.DM(self._scale)
-        res, jblocks, ablocks, cval, cblocks, jvs, vs = [], [], [], [], [], [], []
+        res, res_z, res_u, jblocks, hblocks, ablocks, cval, cblocks, jvs, vs = [], [], [], [], [], [], [], [], [], []
+        nrz, nru = len(rows_z), len(rows_u)
         zk = z0
         S = None  # d z_k / dU of the live states, dense
         row = 0
         by_columns = _ColumnProducts()
         for k in range(N):
             uk = U[k * nu:(k + 1) * nu]
-            rk, Rz, Ru = rj(zk, uk, p, P[:, k])
-            # stage k's rows of J: [Rz_k S_k, Ru_k] (its columns 0 .. nu (k + 1) - 1; zero to the right)
+            rk, Rz, Ru, Ruu = rj(zk, uk, p, P[:, k])
+            # stage k's state rows of J: [Rz_k S_k, Ru_k] (its columns 0 .. nu (k + 1) - 1; zero to the right);
+            # its input-only rows: Ruu_k in columns nu k .. nu (k + 1) - 1
             parts = [Ru] if S is None else [by_columns(Rz, S), Ru]
             res.append(rk)
-            jblocks.append((row, rk.shape[0], parts))
-            row += rk.shape[0]
+            res_z.append(rk[rows_z])
+            res_u.append(rk[rows_u])
+            jblocks.append((row, nrz, 0, parts))
+            if nru:
+                hblocks.append((nru * k, nru, nu * k, [Ruu]))
+            row += nrz
             zk, A, B = fj(zk, uk, p, P[:, k], dS[k])
             S = ca.densify(B) if S is None else ca.horzcat(by_columns(A, S), ca.densify(B))
             v = zk[3:6]
             Jv = S[iv:iv + 3, :]  # d v_{k+1} / dU: 3 x nu (k + 1)
             cval.append(ca.dot(v, v))
-            ablocks.append((k, 1, [ca.mac(2 * v.T, Jv, ca.MX.zeros(1, Jv.shape[1]))]))
+            ablocks.append((k, 1, 0, [ca.mac(2 * v.T, Jv, ca.MX.zeros(1, Jv.shape[1]))]))
             vs.append(v)
             jvs.append(Jv)
         rN_, RzN = tj(zk, p, P[:, N])
         res.append(rN_)
-        jblocks.append((row, rN_.shape[0], [by_columns(RzN, S)]))
-        r_all = ca.vertcat(*res)
+        jblocks.append((row, rN_.shape[0], 0, [by_columns(RzN, S)]))
+        r_all = ca.vertcat(*res)  # the residuals in their order (for the cost and mu)
+        r_state = ca.vertcat(*res_z, rN_)  # in the order of J's rows
+        r_input = ca.vertcat(*res_u)
         # Curvature added to Gauss-Newton, per predicted velocity v = v_{k+1} (one 3x3 weight W_k per stage):
         #   speed constraint ||v||^2 <= v_max^2 with multiplier lam_k:           a_k I,  a_k = 2 lam_k;
         #   eq. 13's smoothed speed s = rho = sqrt(||v||^2 + eps^2) used by stage k+1, weighted by
@@ -323,7 +339,7 @@ class CondensedRti:
             a_k = 2 * ca.fmax(lam[k], 0)
             v, Jv = vs[k], jvs[k]
             if mu is None or k + 1 >= N:
-                cblocks.append((3 * k, 3, [ca.sqrt(a_k) * Jv]))
+                cblocks.append((3 * k, 3, 0, [ca.sqrt(a_k) * Jv]))
                 continue
             rho2 = ca.dot(v, v) + eps ** 2
             b_k = 0.5 * ca.fmax(mu[k + 1], 0) / ca.sqrt(rho2)
@@ -331,29 +347,32 @@ class CondensedRti:
             c_par = ca.sqrt(a_k + b_k * eps ** 2 / rho2)  # eigenvalue^(1/2) along v
             c2 = -b_k / (rho2 * (c_par + c1) + 1e-30)  # (c_par - c1) / ||v||^2, cancellation-free
             L = c1 * ca.MX.eye(3) + c2 * ca.mtimes(v, v.T)
-            cblocks.append((3 * k, 3, [ca.mac(L, Jv, ca.MX.zeros(3, Jv.shape[1]))]))
+            cblocks.append((3 * k, 3, 0, [ca.mac(L, Jv, ca.MX.zeros(3, Jv.shape[1]))]))
         # J, Jc and the speed rows leave packed: their nonzero blocks one after the other, each dense column-major
         # (no transposes, no padding); the kernel (codegen.gn_qp_kernel) unpacks them into the dense matrices the
         # QP reads (whose structural zeros are never written) and forms H and g (see ``_hessian``).
         Jb, self._jtable = _packed(jblocks)
         Jcb, self._ctable = _packed(cblocks)
         Ab, self._atable = _packed(ablocks)
+        Jhb, self._htable = _packed(hblocks)
         uba = self.speed_limit ** 2 - ca.vertcat(*cval)
         # eq. 4 is the box lb_w <= w <= ub_w in these coordinates: in scaled step units
         lbx = (ca.DM(np.tile(self._lb_w, N)) - U) / scale
         ubx = (ca.DM(np.tile(self._ub_w, N)) - U) / scale
         # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
-        Jb, Jcb, Ab, uba, lbx, ubx, r_all = ca.substitute([Jb, Jcb, Ab, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
+        Jb, Jcb, Ab, Jhb, uba, lbx, ubx, r_all, r_state, r_input = ca.substitute(
+            [Jb, Jcb, Ab, Jhb, uba, lbx, ubx, r_all, r_state, r_input], [dS], [ca.MX(N, 1)])
         # H = J^T J + Jc^T Jc and g = J^T r use the block-lower-triangular structure: column j (input stage
         # j // 4) is zero above row rs[j] (resp. cs[j]), so every entry of H is one contiguous dot product.
-        nr_stage = res[0].shape[0]
-        self._nr, self._nc = r_all.shape[0], 3 * N
+        nr_stage = nrz
+        self._nr, self._nc, self._nh = r_state.shape[0], 3 * N, nru * N
         stage_of_col = np.arange(nu * N) // nu
         self._rs = np.ascontiguousarray(stage_of_col * nr_stage, dtype=np.int32)
         self._cs = np.ascontiguousarray(stage_of_col * 3, dtype=np.int32)
         return ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
-                           [Jb, Jcb, r_all, Ab, uba, lbx, ubx, ca.dot(r_all, r_all)],
-                           ["z0", "U", "p", "P", "lam"], ["Jb", "Jcb", "r", "ab", "uba", "lbx", "ubx", "cost"])
+                           [Jb, Jcb, r_state, Ab, Jhb, r_input, uba, lbx, ubx, ca.dot(r_all, r_all)],
+                           ["z0", "U", "p", "P", "lam"],
+                           ["Jb", "Jcb", "r", "ab", "Jhb", "rh", "uba", "lbx", "ubx", "cost"])
 
     def _build_merit(self) -> ca.Function:
         """phi's parts at a plan U, without derivatives: the cost ||r||^2 and the predicted ||v_{k+1}||^2."""
@@ -426,13 +445,14 @@ class CondensedRti:
         out, dense, nU, q = self._data.outs, self._dense, self.nU, self._qp["hard"].ins
         if self._unpack is None:
             self._unpack = {"J": _unpack_index(self._jtable, self._nr), "Jc": _unpack_index(self._ctable, self._nc),
-                            "a": _unpack_index(self._atable, self.N)}
-        for name, packed in (("J", "Jb"), ("Jc", "Jcb"), ("a", "ab")):
+                            "a": _unpack_index(self._atable, self.N), "Jh": _unpack_index(self._htable, self._nh)}
+        for name, packed in (("J", "Jb"), ("Jc", "Jcb"), ("a", "ab"), ("Jh", "Jhb")):
             dense[name][self._unpack[name]] = out[packed]
         J = dense["J"].reshape(nU, self._nr).T
         Jc = dense["Jc"].reshape(nU, self._nc).T
-        q["h"][:] = (J.T @ J + Jc.T @ Jc).ravel(order="F")
-        q["g"][:] = J.T @ out["r"]
+        Jh = dense["Jh"].reshape(nU, self._nh).T
+        q["h"][:] = (J.T @ J + Jc.T @ Jc + Jh.T @ Jh).ravel(order="F")
+        q["g"][:] = J.T @ out["r"] + Jh.T @ out["rh"]
 
     def _fill_soft(self) -> None:
         nU, N, o = self.nU, self.N, self.options
