@@ -4,8 +4,8 @@ Each control step starts from the shifted previous plan and takes one real-time 
 2005): one Gauss-Newton QP in the 4N scaled input steps of the single-shooting (condensed) problem. The residual
 Jacobian (forward sensitivities through the stage Jacobians), the constraint rows and the bounds come from
 CasADi-generated C; H = J^T J (plus curvature) and g = J^T r from a small C kernel that uses J's block-triangular
-structure (``codegen.gn_kernel``); the dense QP is solved by DAQP through ``casadi.conic`` (speed rows hard; only if
-that QP is infeasible, again with the N slacks). Two curvature terms are added to Gauss-Newton because plain
+structure (``codegen.gn_qp_kernel``); the dense QP is solved by DAQP through ``casadi.conic`` (speed rows hard; only
+if that QP is infeasible, again with the N slacks). Two curvature terms are added to Gauss-Newton because plain
 Gauss-Newton fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k`` (it drifts past v_max otherwise)
 and, for the leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``).
 
@@ -29,7 +29,22 @@ exactly, in the coordinates w = (T, s_x, s_y, tau_z), tau_xy = T a_l / 4 s_xy) a
 general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
 below; DAQP's cost is dominated by its O(n^3) set-up). numpy's multithreaded BLAS for J^T J was 4x slower than
 single-threaded on the shared two cores, hence the assembly in C; CasADi's own sparse J^T J took 0.25 ms
-(follower) where the kernel takes 0.1 ms.
+(follower) where the first kernel took 0.1 ms.
+
+Where the time goes, and what the QP data's structure saves (issue 7, section 3; same-process A/B against the code
+before, one nominal paper-2 follower / paper-5 leader state, medians of 3000 interleaved calls, the machine shared):
+the QP data 254-263 -> 103-105 us (follower) and 508-516 -> 157 us (leader-5), H and g 95-99 -> 52-54 us
+(both), DAQP about 130 us unchanged (now the largest part). What makes the difference, in ``_build_qp_data``:
+
+* the products A_k S_k and Rz_k S_k go column by column through one generated function per stage-matrix sparsity
+  (``_ColumnProducts``: unrolled over the nonzeros, the same sums in the same order as CasADi's sparse product,
+  which spends most of its time on index arithmetic);
+* the leader's mu = d cost / d s is differentiated through value-only stage functions (``_stage_function``);
+* J, Jc and the speed rows leave packed, as their dense nonzero blocks (no transposes, no padding, no products with
+  diag(scale): the input Jacobians are taken in the scaled units), and ``codegen.gn_qp_kernel`` unpacks them;
+* the sensitivities leave out the position (``_live_states``), and the input-only residual rows (e_u) stay out of
+  J's dense column tails (one 4 x 4 block each instead of a third of the rows of every product);
+* the kernel forms H in 4 x 4 column tiles on 2-wide vectors.
 """
 
 from __future__ import annotations
