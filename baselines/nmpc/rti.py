@@ -33,8 +33,8 @@ single-threaded on the shared two cores, hence the assembly in C; CasADi's own s
 
 Where the time goes, and what the QP data's structure saves (issue 7, section 3; same-process A/B against the code
 before, one nominal paper-2 follower / paper-5 leader state, medians of 3000 interleaved calls, the machine shared):
-the QP data 254-263 -> 103-105 us (follower) and 508-516 -> 157 us (leader-5), H and g 95-99 -> 52-54 us
-(both), DAQP about 130 us unchanged (now the largest part). What makes the difference, in ``_build_qp_data``:
+the QP data 256 -> 95 us (follower) and 539 -> 155 us (leader-5), H and g 94-101 -> 51-56 us (both), DAQP
+about 130 us unchanged (now the largest part). What makes the difference, in ``_build_qp_data``:
 
 * the products A_k S_k and Rz_k S_k go column by column through one generated function per stage-matrix sparsity
   (``_ColumnProducts``: unrolled over the nonzeros, the same sums in the same order as CasADi's sparse product,
@@ -44,7 +44,8 @@ the QP data 254-263 -> 103-105 us (follower) and 508-516 -> 157 us (leader-5), H
   diag(scale): the input Jacobians are taken in the scaled units), and ``codegen.gn_qp_kernel`` unpacks them;
 * the sensitivities leave out the position (``_live_states``), and the input-only residual rows (e_u) stay out of
   J's dense column tails (one 4 x 4 block each instead of a third of the rows of every product);
-* the kernel forms H in 4 x 4 column tiles on 2-wide vectors.
+* the kernel forms H in 4 x 4 column tiles on 2-wide vectors;
+* [A B] of the RK4 step is one reverse-mode Jacobian (22 % fewer operations than forward mode).
 """
 
 from __future__ import annotations
