@@ -102,7 +102,11 @@ def compile_function(fun: ca.Function, build_info: dict | None = None) -> ca.Fun
 
 GN_KERNEL_SOURCE = r"""
 /* H = J^T J + C^T C (n x n, column-major), g = J^T r, for J (nr x n) and C (nc x n) column-major whose column j
-   is zero above row rs[j] (cs[j] for C): every entry is a contiguous dot product. */
+   is zero above row rs[j] (cs[j] for C). H is formed in 4 x 4 tiles (4 columns: one input stage): each tile is
+   16 contiguous dot products over the rows below the tile's first nonzero row, run together on 2-wide vectors
+   (GCC / Clang vector extensions; 2 loads per 4 multiply-adds instead of 2 per 1). */
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+static inline v2 load2(const double* p) { v2 v; __builtin_memcpy(&v, p, sizeof v); return v; }
 static double dot_from(const double* a, const double* b, int start, int end) {
   double s0 = 0, s1 = 0, s2 = 0, s3 = 0;
   int k = start;
@@ -112,24 +116,104 @@ static double dot_from(const double* a, const double* b, int start, int end) {
   for (; k < end; ++k) s0 += a[k] * b[k];
   return (s0 + s1) + (s2 + s3);
 }
+/* out[a][b] = sum_{start <= k < end} x[a][k] y[b][k], a, b < 4 */
+static void tile44(const double* const x[4], const double* const y[4], int start, int end, double out[4][4]) {
+  v2 acc[4][4];
+  for (int a = 0; a < 4; ++a)
+    for (int b = 0; b < 4; ++b) acc[a][b] = (v2){0.0, 0.0};
+  int k = start;
+  for (; k + 1 < end; k += 2) {
+    v2 y0 = load2(y[0] + k), y1 = load2(y[1] + k), y2 = load2(y[2] + k), y3 = load2(y[3] + k);
+    for (int a = 0; a < 4; ++a) {
+      v2 xa = load2(x[a] + k);
+      acc[a][0] += xa * y0; acc[a][1] += xa * y1; acc[a][2] += xa * y2; acc[a][3] += xa * y3;
+    }
+  }
+  for (int a = 0; a < 4; ++a)
+    for (int b = 0; b < 4; ++b) out[a][b] = acc[a][b][0] + acc[a][b][1] + (k < end ? x[a][k] * y[b][k] : 0.0);
+}
+/* the columns c0 .. c0 + 3 of M (ld rows; past n the last column is repeated) and their first nonzero row */
+static int tile_columns(const double* M, int ld, const int* starts, int c0, int n, const double* cols[4]) {
+  int first = ld;
+  for (int a = 0; a < 4; ++a) {
+    int c = c0 + a < n ? c0 + a : n - 1;
+    cols[a] = M + (long)c * ld;
+    if (starts[c] < first) first = starts[c];
+  }
+  return first;
+}
 void gn_hessian(int nr, int nc, int n, const double* J, const double* r, const int* rs,
                 const double* C, const int* cs, double* H, double* g) {
-  for (int j = 0; j < n; ++j) {
-    const double* Jj = J + (long)j * nr;
-    const double* Cj = C + (long)j * nc;
-    g[j] = dot_from(Jj, r, rs[j], nr);
-    for (int i = j; i < n; ++i) {
-      const double* Ji = J + (long)i * nr;
-      const double* Ci = C + (long)i * nc;
-      int a = rs[i] > rs[j] ? rs[i] : rs[j];
-      int b = cs[i] > cs[j] ? cs[i] : cs[j];
-      double h = dot_from(Ji, Jj, a, nr) + dot_from(Ci, Cj, b, nc);
-      H[i + (long)j * n] = h;
-      H[j + (long)i * n] = h;
+  for (int j = 0; j < n; ++j) g[j] = dot_from(J + (long)j * nr, r, rs[j], nr);
+  for (int j0 = 0; j0 < n; j0 += 4) {
+    const double *Jj[4], *Cj[4];
+    int rj = tile_columns(J, nr, rs, j0, n, Jj), cj = tile_columns(C, nc, cs, j0, n, Cj);
+    for (int i0 = j0; i0 < n; i0 += 4) {
+      const double *Ji[4], *Ci[4];
+      int ri = tile_columns(J, nr, rs, i0, n, Ji), ci = tile_columns(C, nc, cs, i0, n, Ci);
+      double hj[4][4], hc[4][4];
+      tile44(Ji, Jj, ri > rj ? ri : rj, nr, hj);
+      tile44(Ci, Cj, ci > cj ? ci : cj, nc, hc);
+      for (int a = 0; a < 4 && i0 + a < n; ++a)
+        for (int b = 0; b < 4 && j0 + b < n; ++b) {
+          int i = i0 + a, j = j0 + b;
+          if (i < j) continue;
+          double h = hj[a][b] + hc[a][b];
+          H[i + (long)j * n] = h;
+          H[j + (long)i * n] = h;
+        }
     }
   }
 }
+/* The condensed QP's matrices arrive packed (``rti._packed``): block b of a table (first row, rows, first
+   column, columns) is rows x columns, dense column-major, at those rows and columns of its matrix, the blocks one
+   after the other. gn_qp unpacks J, C and the speed rows A (only the blocks are written: the structural zeros of
+   the dense matrices stay as they were allocated), forms H and g with gn_hessian, and adds the input-only
+   residual rows (their blocks Gh, residuals rh at the blocks' first rows): H += Gh^T Gh, g += Gh^T rh. */
+struct gn_qp_args {
+  int nr, nc, n, na, nbj, nbc, nba, nbh;
+  const int *tj, *tc, *ta, *th, *rs, *cs;
+  const double *Jp, *Cp, *Ap, *Hp, *r, *rh;
+  double *J, *C, *A, *H, *g;
+};
+static void unpack_blocks(int nb, const int* table, const double* packed, int ld, double* dense) {
+  for (int b = 0; b < nb; ++b) {
+    int row0 = table[4 * b], rows = table[4 * b + 1], col0 = table[4 * b + 2], cols = table[4 * b + 3];
+    for (int c = 0; c < cols; ++c, packed += rows) {
+      double* out = dense + row0 + (long)(col0 + c) * ld;
+      for (int k = 0; k < rows; ++k) out[k] = packed[k];
+    }
+  }
+}
+static void add_blocks(int nb, const int* table, const double* packed, const double* r, int n, double* H, double* g) {
+  for (int b = 0; b < nb; ++b) {
+    int row0 = table[4 * b], rows = table[4 * b + 1], col0 = table[4 * b + 2], cols = table[4 * b + 3];
+    for (int i = 0; i < cols; ++i) {
+      const double* Gi = packed + (long)i * rows;
+      g[col0 + i] += dot_from(Gi, r + row0, 0, rows);
+      for (int j = 0; j < cols; ++j)
+        H[col0 + i + (long)(col0 + j) * n] += dot_from(Gi, packed + (long)j * rows, 0, rows);
+    }
+    packed += (long)rows * cols;
+  }
+}
+void gn_qp(const struct gn_qp_args* a) {
+  unpack_blocks(a->nbj, a->tj, a->Jp, a->nr, a->J);
+  unpack_blocks(a->nbc, a->tc, a->Cp, a->nc, a->C);
+  unpack_blocks(a->nba, a->ta, a->Ap, a->na, a->A);
+  gn_hessian(a->nr, a->nc, a->n, a->J, a->r, a->rs, a->C, a->cs, a->H, a->g);
+  add_blocks(a->nbh, a->th, a->Hp, a->rh, a->n, a->H, a->g);
+}
 """
+
+
+class GnQpArgs(ctypes.Structure):
+    """The arguments of ``gn_qp`` (``struct gn_qp_args``): sizes, block tables, packed inputs, dense outputs."""
+
+    _fields_ = ([(name, ctypes.c_int) for name in ("nr", "nc", "n", "na", "nbj", "nbc", "nba", "nbh")]
+                + [(name, ctypes.POINTER(ctypes.c_int)) for name in ("tj", "tc", "ta", "th", "rs", "cs")]
+                + [(name, ctypes.POINTER(ctypes.c_double))
+                   for name in ("Jp", "Cp", "Ap", "Hp", "r", "rh", "J", "C", "A", "H", "g")])
 _KERNEL = None
 
 
@@ -140,6 +224,18 @@ def gn_kernel(build_info: dict | None = None):
     Hessian with numpy); also None, silently, when there is no C compiler. ``build_info`` receives
     ``kernel_cached`` ("memory", "disk" or "no") and ``kernel_library`` (its path).
     """
+    lib = _kernel_library(build_info)
+    return None if lib is None else lib.gn_hessian
+
+
+def gn_qp_kernel(build_info: dict | None = None):
+    """``gn_qp`` of the same library as ``gn_kernel``: called with a pointer to a ``GnQpArgs``, it unpacks the
+    condensed QP's packed blocks and forms H and g. None exactly when ``gn_kernel`` is None."""
+    lib = _kernel_library(build_info)
+    return None if lib is None else lib.gn_qp
+
+
+def _kernel_library(build_info: dict | None):
     global _KERNEL
     if _KERNEL is not None:
         if build_info is not None:
@@ -155,25 +251,28 @@ def gn_kernel(build_info: dict | None = None):
         _run_compiler([cc, *KERNEL_CFLAGS, "-o", out.name, "gn_kernel.c"], cwd=out.parent, what="gn_kernel.c")
 
     try:
-        fun, cached, lib = _cached_library(f"gn_kernel_{key}.so", build, _load_kernel)
+        lib, cached, path = _cached_library(f"gn_kernel_{key}.so", build, _load_kernel)
     except RuntimeError as err:
-        warnings.warn(f"the Gauss-Newton kernel is not available, using numpy: {err}", stacklevel=2)
+        warnings.warn(f"the Gauss-Newton kernel is not available, using numpy: {err}", stacklevel=3)
         return None
     if build_info is not None:
-        build_info.update(kernel_cached=cached, kernel_library=str(lib))
-    _KERNEL = fun
-    return fun
+        build_info.update(kernel_cached=cached, kernel_library=str(path))
+    _KERNEL = lib
+    return lib
 
 
-def _load_kernel(path: Path):
+def _load_kernel(path: Path) -> ctypes.CDLL:
     try:
-        fun = ctypes.CDLL(str(path)).gn_hessian
-    except AttributeError as err:  # a library without the symbol
-        raise OSError(f"{path} has no gn_hessian: {err}") from err
-    fun.restype = None
+        lib = ctypes.CDLL(str(path))
+        hessian, qp = lib.gn_hessian, lib.gn_qp
+    except AttributeError as err:  # a library without the symbols
+        raise OSError(f"{path} has no gn_hessian / gn_qp: {err}") from err
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-    fun.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ip, dp, ip, dp, dp]
-    return fun
+    hessian.restype = None
+    hessian.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ip, dp, ip, dp, dp]
+    qp.restype = None
+    qp.argtypes = [ctypes.POINTER(GnQpArgs)]
+    return lib
 
 
 # ------------------------------------------------------------------------------------------------------ the cache

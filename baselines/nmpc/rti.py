@@ -4,8 +4,8 @@ Each control step starts from the shifted previous plan and takes one real-time 
 2005): one Gauss-Newton QP in the 4N scaled input steps of the single-shooting (condensed) problem. The residual
 Jacobian (forward sensitivities through the stage Jacobians), the constraint rows and the bounds come from
 CasADi-generated C; H = J^T J (plus curvature) and g = J^T r from a small C kernel that uses J's block-triangular
-structure (``codegen.gn_kernel``); the dense QP is solved by DAQP through ``casadi.conic`` (speed rows hard; only if
-that QP is infeasible, again with the N slacks). Two curvature terms are added to Gauss-Newton because plain
+structure (``codegen.gn_qp_kernel``); the dense QP is solved by DAQP through ``casadi.conic`` (speed rows hard; only
+if that QP is infeasible, again with the N slacks). Two curvature terms are added to Gauss-Newton because plain
 Gauss-Newton fails on them: the speed constraint's ``2 lambda_k Jv_k^T Jv_k`` (it drifts past v_max otherwise)
 and, for the leader, the curvature of ||v_L|| in eq. 13 (see ``OcpSpec``).
 
@@ -29,12 +29,29 @@ exactly, in the coordinates w = (T, s_x, s_y, tau_z), tau_xy = T a_l / 4 s_xy) a
 general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
 below; DAQP's cost is dominated by its O(n^3) set-up). numpy's multithreaded BLAS for J^T J was 4x slower than
 single-threaded on the shared two cores, hence the assembly in C; CasADi's own sparse J^T J took 0.25 ms
-(follower) where the kernel takes 0.1 ms.
+(follower) where the first kernel took 0.1 ms.
+
+Where the time goes, and what the QP data's structure saves (issue 7, section 3; same-process A/B against the code
+before, one nominal paper-2 follower / paper-5 leader state, medians of 3000 interleaved calls, the machine shared):
+the QP data 256 -> 95 us (follower) and 539 -> 155 us (leader-5), H and g 94-101 -> 51-56 us (both), DAQP
+about 130 us unchanged (now the largest part). What makes the difference, in ``_build_qp_data``:
+
+* the products A_k S_k and Rz_k S_k go column by column through one generated function per stage-matrix sparsity
+  (``_ColumnProducts``: unrolled over the nonzeros, the same sums in the same order as CasADi's sparse product,
+  which spends most of its time on index arithmetic);
+* the leader's mu = d cost / d s is differentiated through value-only stage functions (``_stage_function``);
+* J, Jc and the speed rows leave packed, as their dense nonzero blocks (no transposes, no padding, no products with
+  diag(scale): the input Jacobians are taken in the scaled units), and ``codegen.gn_qp_kernel`` unpacks them;
+* the sensitivities leave out the position (``_live_states``), and the input-only residual rows (e_u) stay out of
+  J's dense column tails (one 4 x 4 block each instead of a third of the rows of every product);
+* the kernel forms H in 4 x 4 column tiles on 2-wide vectors;
+* [A B] of the RK4 step is one reverse-mode Jacobian (22 % fewer operations than forward mode).
 """
 
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -43,9 +60,81 @@ import casadi as ca
 import numpy as np
 
 from baselines.nmpc.buffers import BufferedFunction
-from baselines.nmpc.codegen import compile_function, gn_kernel
+from baselines.nmpc.codegen import GnQpArgs, compile_function, gn_qp_kernel
 from baselines.nmpc.model import INPUT_DIM
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
+
+
+def _packed(blocks: list[tuple[int, int, int, list]]) -> tuple[ca.MX, np.ndarray]:
+    """Blocks (first row, rows, first column, [column-major parts side by side]) as one vector of their dense
+    nonzeros, and the table (first row, rows, first column, columns) per block that ``codegen.gn_qp_kernel`` /
+    ``_unpack_index`` read."""
+    vectors, table = [], []
+    for row0, rows, col0, parts in blocks:
+        vectors += [ca.vec(ca.densify(part)) for part in parts]
+        table.append((row0, rows, col0, sum(part.shape[1] for part in parts)))
+    return ca.vertcat(*vectors) if vectors else ca.MX(0, 1), np.ascontiguousarray(table, dtype=np.int32).reshape(-1, 4)
+
+
+def _stage_function(name: str, inputs: list, values: list, jacobians: list, split: bool):
+    """``(*inputs) -> (*values, *jacobians)`` as one Function, or (``split``) as a wrapper of two, one for the values
+    and one for the Jacobians: the reverse-mode derivative of the values (``mu`` = d cost / d s of the leader)
+    then runs through the values alone, where that of the joint function would differentiate the Jacobians as
+    well (with zero seeds, at the cost of a second-order sweep through the RK4 integrator)."""
+    if not split:
+        return ca.Function(name, inputs, [*values, *jacobians])
+    value_f = ca.Function(f"{name}_value", inputs, values)
+    jacobian_f = ca.Function(f"{name}_jac", inputs, jacobians)
+
+    def call(*args):
+        return (*value_f.call(list(args)), *jacobian_f.call(list(args)))
+    return call
+
+
+class _ColumnProducts:
+    """M X for a stage matrix M (fixed sparsity) and a dense X, as a loop over X's columns of one generated function
+    of M's sparsity (``map``, M shared): each column product is unrolled over M's nonzeros, where the generic
+    sparse product (``casadi_mtimes``) spends most of its time on index arithmetic. Same sums in the same order."""
+
+    def __init__(self):
+        self._column: dict[tuple, ca.Function] = {}
+        self._maps: dict[tuple, ca.Function] = {}
+
+    def __call__(self, M: ca.MX, X: ca.MX) -> ca.MX:
+        sp = M.sparsity()
+        key = (sp.size1(), sp.size2(), tuple(sp.colind()), tuple(sp.row()))
+        if key not in self._column:
+            Ms, x = ca.SX.sym("M", sp), ca.SX.sym("x", sp.size2())
+            self._column[key] = ca.Function(f"col{len(self._column)}", [Ms, x], [ca.mtimes(Ms, x)])
+        n = X.shape[1]
+        if (key, n) not in self._maps:
+            self._maps[key, n] = self._column[key].map(n, [True, False], [False])
+        return self._maps[key, n](M, X)
+
+
+def _live_states(A: ca.SX, outputs: list[ca.SX], needed) -> list[int]:
+    """The states whose sensitivities the condensed QP needs: those that the ``outputs`` (Jacobians by the state)
+    or the ``needed`` states depend on, directly or through the dynamics (``A`` = d z_next / d z), in order.
+
+    The others (the position, which no cost, constraint or other state depends on) have exactly zero effect on J,
+    the curvature rows and the speed rows; leaving them out of the forward sensitivities S_k = d z_k / dU removes
+    their rows from every product A_k S_k."""
+    dep_a = np.array(ca.DM(A.sparsity(), 1)) != 0  # dep_a[i, j]: z_next[i] depends on z[j]
+    live = set(needed)
+    for jac in outputs:
+        live |= set(np.flatnonzero((np.array(ca.DM(jac.sparsity(), 1)) != 0).any(axis=0)).tolist())
+    while True:
+        grown = live | set(np.flatnonzero(dep_a[sorted(live)].any(axis=0)).tolist())
+        if grown == live:
+            return sorted(live)
+        live = grown
+
+
+def _unpack_index(table: np.ndarray, ld: int) -> np.ndarray:
+    """Flat column-major indices (leading dimension ``ld``) of the packed blocks' entries, in packed order."""
+    index = [(row0 + np.arange(rows))[None, :] + ld * (col0 + np.arange(cols))[:, None]
+             for row0, rows, col0, cols in table]
+    return np.concatenate([i.ravel() for i in index]) if index else np.zeros(0, dtype=np.intp)
 
 
 @dataclass
@@ -95,6 +184,7 @@ class CondensedRti:
     def __init__(self, spec: OcpSpec, options: SolverOptions, speed_limit: float, compiled: bool,
                  build_info: dict):
         self.spec, self.options, self.speed_limit = spec, options, float(speed_limit)
+        self._limit_sq = self.speed_limit ** 2
         self.N, self.nu = spec.horizon, INPUT_DIM
         self.nU = self.N * self.nu
         self.compiled = compiled
@@ -117,16 +207,34 @@ class CondensedRti:
         self._data = BufferedFunction(qp_data)
         shared = {name: self._data.ins[name] for name in ("z0", "p", "P")}
         self._merit = BufferedFunction(merit, shared)
+        # the dense J, Jc and speed rows A (N x nU, the hard QP's "a") that the packed blocks are unpacked into;
+        # their structural zeros are never written
+        self._dense = {"J": np.zeros(self._nr * self.nU), "Jc": np.zeros(self._nc * self.nU),
+                       "a": np.zeros(self.N * self.nU), "Jh": np.zeros(self._nh * self.nU)}
         self._build_qps()
-        self._kernel = gn_kernel(build_info) if self.compiled else None
-        if self._kernel is not None:
-            ptr, dbl = ctypes.POINTER, ctypes.c_double
-            out, h = self._data.outs, self._qp["hard"].ins
-            self._kargs = (ctypes.c_int(self._nr), ctypes.c_int(self._nc), ctypes.c_int(self.nU),
-                           out["J"].ctypes.data_as(ptr(dbl)), out["r"].ctypes.data_as(ptr(dbl)),
-                           self._rs.ctypes.data_as(ptr(ctypes.c_int)), out["Jc"].ctypes.data_as(ptr(dbl)),
-                           self._cs.ctypes.data_as(ptr(ctypes.c_int)), h["h"].ctypes.data_as(ptr(dbl)),
-                           h["g"].ctypes.data_as(ptr(dbl)))
+        self._kernel = gn_qp_kernel(build_info) if self.compiled else None
+        self._kargs = self._kernel_args() if self._kernel is not None else None
+        self._unpack: dict[str, np.ndarray] | None = None  # numpy: the packed blocks' places (built on first use)
+
+    def _kernel_args(self) -> ctypes.pointer:
+        """A pointer to the ``GnQpArgs`` of this problem (the buffers are only ever written in place)."""
+        ptr, dbl, cint = ctypes.POINTER, ctypes.c_double, ctypes.c_int
+        out, dense, h = self._data.outs, self._dense, self._qp["hard"].ins
+
+        def ints(a):
+            return a.ctypes.data_as(ptr(cint))
+
+        def dbls(a):
+            return a.ctypes.data_as(ptr(dbl))
+
+        args = GnQpArgs(nr=self._nr, nc=self._nc, n=self.nU, na=self.N, nbj=len(self._jtable),
+                        nbc=len(self._ctable), nba=len(self._atable), nbh=len(self._htable),
+                        tj=ints(self._jtable), tc=ints(self._ctable), ta=ints(self._atable), th=ints(self._htable),
+                        rs=ints(self._rs), cs=ints(self._cs), Jp=dbls(out["Jb"]), Cp=dbls(out["Jcb"]),
+                        Ap=dbls(out["ab"]), Hp=dbls(out["Jhb"]), r=dbls(out["r"]), rh=dbls(out["rh"]),
+                        J=dbls(dense["J"]), C=dbls(dense["Jc"]), A=dbls(dense["a"]), H=dbls(h["h"]), g=dbls(h["g"]))
+        self._kargs_keep = args  # the pointer does not keep the structure alive
+        return ctypes.pointer(args)
 
     # ------------------------------------------------------------------------------------------------ inputs
     def _input_map(self, w):
@@ -137,10 +245,13 @@ class CondensedRti:
     def to_w(self, U: np.ndarray) -> np.ndarray:
         """Physical plan (N * 4) -> w coordinates, projected into the box (i.e. U into eq. 4's set)."""
         lim = self.spec.limits
-        W = np.minimum(np.maximum(np.asarray(U, dtype=np.float64), self._lb_u_all), self._ub_u_all)
+        W = np.maximum(np.asarray(U, dtype=np.float64), self._lb_u_all)
+        np.minimum(W, self._ub_u_all, out=W)
         plan = W.reshape(-1, INPUT_DIM)  # a view: the thrust is clipped, the torques are divided in place
         bound = np.maximum(plan[:, 0] * lim.lever, 1e-12)[:, None]
-        plan[:, 1:3] = np.minimum(np.maximum(plan[:, 1:3] / bound, -1.0), 1.0)
+        s = plan[:, 1:3] / bound
+        np.minimum(np.maximum(s, -1.0, out=s), 1.0, out=s)
+        plan[:, 1:3] = s
         return W
 
     def to_u(self, W: np.ndarray) -> np.ndarray:
@@ -173,11 +284,29 @@ class CondensedRti:
             zn = spec.dynamics_s(z, u, ps, pk, ca.sqrt(ca.dot(z[3:6], z[3:6]) + eps ** 2) + ds)
         else:
             zn = spec.dynamics(z, u, ps, pk)
-        fj = ca.Function("fj", [z, w, ps, pk, ds], [zn, ca.jacobian(zn, z), ca.jacobian(zn, w)])
+        # the input Jacobians are taken in the QP's scaled step units (columns times the stage's scale), so the
+        # sensitivities, J, the curvature and the speed rows come out scaled without a product with diag(scale)
+        dw = ca.diag(ca.DM(self._scale[:nu]))
         r = spec.residual(z, u, ps, pk)
-        rj = ca.Function("rj", [z, w, ps, pk], [r, ca.jacobian(r, z), ca.jacobian(r, w)])
         rN = spec.terminal(z, ps, pk)
-        tj = ca.Function("tj", [z, ps, pk], [rN, ca.jacobian(rN, z)])
+        # the sensitivities are propagated only for the states that matter (see ``_live_states``: not the position)
+        live = _live_states(ca.jacobian(zn, z), [ca.jacobian(r, z), ca.jacobian(rN, z)], range(3, 6))
+        zl, znl = z[live], zn[live]
+        iv = live.index(3)  # v = z[3:6] is rows iv .. iv + 2 of the sensitivities
+        # [A B] in one reverse-mode sweep per live state: about 22 % fewer operations than forward mode through the
+        # RK4 substeps (6,910 against 8,925 for the follower, 7,433 against 9,532 for the leader-5)
+        AB = ca.jacobian(znl, ca.vertcat(zl, w), {"allow_forward": False})
+        fj = _stage_function("fj", [z, w, ps, pk, ds], [zn], [AB[:, :len(live)], ca.mtimes(AB[:, len(live):], dw)],
+                             split=eps is not None)
+        # residual rows that depend on the state ("state rows") and those that depend on the input alone (e_u):
+        # the latter touch only their own stage's columns of J, so they are kept out of J (whose columns are
+        # dense tails) and added to H as one small block per stage
+        on_state = (np.array(ca.DM(ca.jacobian(r, z).sparsity(), 1)) != 0).any(axis=1)
+        rows_z, rows_u = np.flatnonzero(on_state).tolist(), np.flatnonzero(~on_state).tolist()
+        rz, ru = r[rows_z], r[rows_u]
+        rj = _stage_function("rj", [z, w, ps, pk], [r], [ca.jacobian(rz, zl), ca.mtimes(ca.jacobian(rz, w), dw),
+                                                          ca.mtimes(ca.jacobian(ru, w), dw)], split=eps is not None)
+        tj = _stage_function("tj", [z, ps, pk], [rN], [ca.jacobian(rN, zl)], split=eps is not None)
         z0 = ca.MX.sym("z0", nz)
         U = ca.MX.sym("U", nu * N)
         p = ca.MX.sym("p", spec.n_p)
@@ -185,28 +314,39 @@ class CondensedRti:
         lam = ca.MX.sym("lam", N)
         dS = ca.MX.sym("dS", N)
         scale = ca.DM(self._scale)
-        res, jrows, crow, cval, curv, jvs, vs = [], [], [], [], [], [], []
+        res, res_z, res_u, jblocks, hblocks, ablocks, cval, cblocks, jvs, vs = [], [], [], [], [], [], [], [], [], []
+        nrz, nru = len(rows_z), len(rows_u)
         zk = z0
-        S = None
+        S = None  # d z_k / dU of the live states, dense
+        row = 0
+        by_columns = _ColumnProducts()
         for k in range(N):
             uk = U[k * nu:(k + 1) * nu]
-            rk, Rz, Ru = rj(zk, uk, p, P[:, k])
-            pad = ca.MX(rk.shape[0], nu * (N - k - 1))
-            block = ca.horzcat(ca.mtimes(Rz, S), Ru, pad) if S is not None else ca.horzcat(Ru, pad)
+            rk, Rz, Ru, Ruu = rj(zk, uk, p, P[:, k])
+            # stage k's state rows of J: [Rz_k S_k, Ru_k] (its columns 0 .. nu (k + 1) - 1; zero to the right);
+            # its input-only rows: Ruu_k in columns nu k .. nu (k + 1) - 1
+            parts = [Ru] if S is None else [by_columns(Rz, S), Ru]
             res.append(rk)
-            jrows.append(block)
+            res_z.append(rk[rows_z])
+            res_u.append(rk[rows_u])
+            jblocks.append((row, nrz, 0, parts))
+            if nru:
+                hblocks.append((nru * k, nru, nu * k, [Ruu]))
+            row += nrz
             zk, A, B = fj(zk, uk, p, P[:, k], dS[k])
-            S = ca.horzcat(ca.mtimes(A, S), B) if S is not None else B
+            S = ca.densify(B) if S is None else ca.horzcat(by_columns(A, S), ca.densify(B))
             v = zk[3:6]
-            Jv = ca.horzcat(S[3:6, :], ca.MX(3, nu * (N - k - 1)))
+            Jv = S[iv:iv + 3, :]  # d v_{k+1} / dU: 3 x nu (k + 1)
             cval.append(ca.dot(v, v))
-            crow.append(2 * ca.mtimes(v.T, Jv))
+            ablocks.append((k, 1, 0, [ca.mac(2 * v.T, Jv, ca.MX.zeros(1, Jv.shape[1]))]))
             vs.append(v)
             jvs.append(Jv)
         rN_, RzN = tj(zk, p, P[:, N])
         res.append(rN_)
-        jrows.append(ca.mtimes(RzN, S))
-        r_all = ca.vertcat(*res)
+        jblocks.append((row, rN_.shape[0], 0, [by_columns(RzN, S)]))
+        r_all = ca.vertcat(*res)  # the residuals in their order (for the cost and mu)
+        r_state = ca.vertcat(*res_z, rN_)  # in the order of J's rows
+        r_input = ca.vertcat(*res_u)
         # Curvature added to Gauss-Newton, per predicted velocity v = v_{k+1} (one 3x3 weight W_k per stage):
         #   speed constraint ||v||^2 <= v_max^2 with multiplier lam_k:           a_k I,  a_k = 2 lam_k;
         #   eq. 13's smoothed speed s = rho = sqrt(||v||^2 + eps^2) used by stage k+1, weighted by
@@ -218,7 +358,7 @@ class CondensedRti:
             a_k = 2 * ca.fmax(lam[k], 0)
             v, Jv = vs[k], jvs[k]
             if mu is None or k + 1 >= N:
-                curv.append(ca.sqrt(a_k) * Jv)
+                cblocks.append((3 * k, 3, 0, [ca.sqrt(a_k) * Jv]))
                 continue
             rho2 = ca.dot(v, v) + eps ** 2
             b_k = 0.5 * ca.fmax(mu[k + 1], 0) / ca.sqrt(rho2)
@@ -226,29 +366,32 @@ class CondensedRti:
             c_par = ca.sqrt(a_k + b_k * eps ** 2 / rho2)  # eigenvalue^(1/2) along v
             c2 = -b_k / (rho2 * (c_par + c1) + 1e-30)  # (c_par - c1) / ||v||^2, cancellation-free
             L = c1 * ca.MX.eye(3) + c2 * ca.mtimes(v, v.T)
-            curv.append(ca.mtimes(L, Jv))
-        Dsc = ca.diag(scale)
-        J = ca.mtimes(ca.vertcat(*jrows), Dsc)  # sparse (block lower triangular): products exploit it
-        Jc = ca.mtimes(ca.vertcat(*curv), Dsc)
-        Arow = ca.mtimes(ca.vertcat(*crow), Dsc)
+            cblocks.append((3 * k, 3, 0, [ca.mac(L, Jv, ca.MX.zeros(3, Jv.shape[1]))]))
+        # J, Jc and the speed rows leave packed: their nonzero blocks one after the other, each dense column-major
+        # (no transposes, no padding); the kernel (codegen.gn_qp_kernel) unpacks them into the dense matrices the
+        # QP reads (whose structural zeros are never written) and forms H and g (see ``_hessian``).
+        Jb, self._jtable = _packed(jblocks)
+        Jcb, self._ctable = _packed(cblocks)
+        Ab, self._atable = _packed(ablocks)
+        Jhb, self._htable = _packed(hblocks)
         uba = self.speed_limit ** 2 - ca.vertcat(*cval)
         # eq. 4 is the box lb_w <= w <= ub_w in these coordinates: in scaled step units
         lbx = (ca.DM(np.tile(self._lb_w, N)) - U) / scale
         ubx = (ca.DM(np.tile(self._ub_w, N)) - U) / scale
         # evaluate at dS = 0 (dS only exists to differentiate the cost by the smoothed speed)
-        J, Jc, Arow, uba, lbx, ubx, r_all = ca.substitute([J, Jc, Arow, uba, lbx, ubx, r_all], [dS], [ca.MX(N, 1)])
-        # J and Jc leave as dense column-major blocks; H = J^T J + Jc^T Jc and g = J^T r are formed by a small C
-        # kernel (gn_kernel) that uses their block-lower-triangular structure: column j (input stage j // 4) is
-        # zero above row rs[j] (resp. cs[j]), so every entry of H is one contiguous dot product.
-        nr_stage = res[0].shape[0]
-        self._nr, self._nc = r_all.shape[0], Jc.shape[0]
+        Jb, Jcb, Ab, Jhb, uba, lbx, ubx, r_all, r_state, r_input = ca.substitute(
+            [Jb, Jcb, Ab, Jhb, uba, lbx, ubx, r_all, r_state, r_input], [dS], [ca.MX(N, 1)])
+        # H = J^T J + Jc^T Jc and g = J^T r use the block-lower-triangular structure: column j (input stage
+        # j // 4) is zero above row rs[j] (resp. cs[j]), so every entry of H is one contiguous dot product.
+        nr_stage = nrz
+        self._nr, self._nc, self._nh = r_state.shape[0], 3 * N, nru * N
         stage_of_col = np.arange(nu * N) // nu
         self._rs = np.ascontiguousarray(stage_of_col * nr_stage, dtype=np.int32)
         self._cs = np.ascontiguousarray(stage_of_col * 3, dtype=np.int32)
         return ca.Function(f"{spec.name}_ss", [z0, U, p, P, lam],
-                           [ca.densify(J), ca.densify(Jc), r_all, ca.densify(Arow), uba, lbx, ubx,
-                            ca.dot(r_all, r_all)],
-                           ["z0", "U", "p", "P", "lam"], ["J", "Jc", "r", "a", "uba", "lbx", "ubx", "cost"])
+                           [Jb, Jcb, r_state, Ab, Jhb, r_input, uba, lbx, ubx, ca.dot(r_all, r_all)],
+                           ["z0", "U", "p", "P", "lam"],
+                           ["Jb", "Jcb", "r", "ab", "Jhb", "rh", "uba", "lbx", "ubx", "cost"])
 
     def _build_merit(self) -> ca.Function:
         """phi's parts at a plan U, without derivatives: the cost ||r||^2 and the predicted ||v_{k+1}||^2."""
@@ -279,7 +422,8 @@ class CondensedRti:
         hard = ca.conic("qp_hard", o.qp_solver, {"h": ca.Sparsity.dense(nU, nU), "a": ca.Sparsity.dense(N, nU)}, opts)
         soft = ca.conic("qp_soft", o.qp_solver, {"h": ca.Sparsity.dense(nw, nw), "a": ca.Sparsity.dense(N, nw)}, opts)
         out = self._data.outs
-        hard_in = {name: out[name] for name in ("a", "uba", "lbx", "ubx")}
+        hard_in = {name: out[name] for name in ("uba", "lbx", "ubx")}
+        hard_in["a"] = self._dense["a"]
         hard_in.update(h=np.zeros(nU * nU), g=np.zeros(nU), lba=np.full(N, -np.inf))
         soft_in = {"h": np.zeros(nw * nw), "g": np.zeros(nw), "a": np.zeros(N * nw), "uba": np.zeros(N),
                    "lba": np.full(N, -np.inf), "lbx": np.zeros(nw), "ubx": np.zeros(nw)}
@@ -288,10 +432,9 @@ class CondensedRti:
     # ------------------------------------------------------------------------------------------------ runtime
     def penalty(self, vsq: np.ndarray) -> float:
         """The merit's speed penalty 2 sum_k (rho1 s_k + rho2 s_k^2 / 2), s_k = max(0, ||v_{k+1}||^2 - v_lim^2)."""
-        s = vsq - self.speed_limit ** 2
-        if s.max() <= 0.0:  # the usual case: inside the limit
+        if vsq.max() <= self._limit_sq:  # the usual case: inside the limit (NaN goes on, and gives NaN)
             return 0.0
-        s = np.maximum(s, 0.0)
+        s = np.maximum(vsq - self._limit_sq, 0.0)
         return float(2.0 * (self.options.slack_l1 * s.sum() + 0.5 * self.options.slack_l2 * (s @ s)))
 
     def set_problem(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray) -> None:
@@ -309,15 +452,26 @@ class CondensedRti:
         return cost + self.penalty(out["vsq"]), cost, out["vsq"]
 
     def _hessian(self) -> None:
-        """H = J^T J + Jc^T Jc and g = J^T r into the hard QP's inputs (C kernel, or numpy without a compiler)."""
+        """Unpack J, Jc and the speed rows A (into the hard QP's "a"); H = J^T J + Jc^T Jc and g = J^T r into the
+        hard QP's inputs (C kernel, or numpy without a compiler)."""
         if self._kernel is not None:
-            self._kernel(*self._kargs)
-            return
-        out, nU, q = self._data.outs, self.nU, self._qp["hard"].ins
-        J = out["J"].reshape(nU, self._nr).T
-        Jc = out["Jc"].reshape(nU, self._nc).T
-        q["h"][:] = (J.T @ J + Jc.T @ Jc).ravel(order="F")
-        q["g"][:] = J.T @ out["r"]
+            self._kernel(self._kargs)
+        else:
+            self._hessian_numpy()
+
+    def _hessian_numpy(self) -> None:
+        """``_hessian`` in numpy (no compiler or no kernel)."""
+        out, dense, nU, q = self._data.outs, self._dense, self.nU, self._qp["hard"].ins
+        if self._unpack is None:
+            self._unpack = {"J": _unpack_index(self._jtable, self._nr), "Jc": _unpack_index(self._ctable, self._nc),
+                            "a": _unpack_index(self._atable, self.N), "Jh": _unpack_index(self._htable, self._nh)}
+        for name, packed in (("J", "Jb"), ("Jc", "Jcb"), ("a", "ab"), ("Jh", "Jhb")):
+            dense[name][self._unpack[name]] = out[packed]
+        J = dense["J"].reshape(nU, self._nr).T
+        Jc = dense["Jc"].reshape(nU, self._nc).T
+        Jh = dense["Jh"].reshape(nU, self._nh).T
+        q["h"][:] = (J.T @ J + Jc.T @ Jc + Jh.T @ Jh).ravel(order="F")
+        q["g"][:] = J.T @ out["r"] + Jh.T @ out["rh"]
 
     def _fill_soft(self) -> None:
         nU, N, o = self.nU, self.N, self.options
@@ -329,7 +483,7 @@ class CondensedRti:
         H[nU:, nU:] = np.eye(N) * o.slack_l2
         q["g"][:nU] = hard["g"]
         q["g"][nU:] = o.slack_l1
-        A[:, :nU] = out["a"].reshape(N, nU, order="F")
+        A[:, :nU] = self._dense["a"].reshape(N, nU, order="F")
         A[:, nU:] = -np.eye(N)
         q["uba"][:] = out["uba"]
         q["lbx"][:nU] = out["lbx"]
@@ -341,7 +495,7 @@ class CondensedRti:
         """Solve one QP; (x, lam_a, objective) or None when it failed or returned non-finite values."""
         qp = self._qp[key]
         out = qp()
-        if not (np.all(np.isfinite(out["x"])) and qp.stats().get("success", True)):
+        if not (np.isfinite(out["x"]).all() and qp.stats().get("success", True)):
             return None
         return out["x"], out["lam_a"], float(out["cost"][0])
 
@@ -351,7 +505,7 @@ class CondensedRti:
         ins["U"][:] = U
         ins["lam"][:] = lam
         out = self._data()
-        return float(out["cost"][0]), self.speed_limit ** 2 - out["uba"]
+        return float(out["cost"][0]), self._limit_sq - out["uba"]
 
     def iterate(self, U: np.ndarray, lam: np.ndarray, line_search: bool = True) -> dict | None:
         """One line-searched Gauss-Newton step from plan U (w coordinates; problem from ``set_problem``).
@@ -367,7 +521,7 @@ class CondensedRti:
         cost0, vsq0 = self._qp_data(U, lam)
         phi0 = cost0 + self.penalty(vsq0)
         self._hessian()
-        soft = bool(np.max(vsq0) > self.speed_limit ** 2)
+        soft = bool(vsq0.max() > self._limit_sq)
         step = None if soft else self._qp_step("hard")
         if step is None:  # over the limit, or the hard rows are infeasible: the soft QP (exact penalty)
             soft = True
@@ -384,7 +538,8 @@ class CondensedRti:
         converged = pred <= o.kkt_tol * (1.0 + abs(phi0))
         alpha, accepted = 1.0, False
         while True:
-            U_try = np.minimum(np.maximum(U + alpha * dU, self._lb_all), self._ub_all)  # DAQP's box, rounding
+            U_try = U + dU if alpha == 1.0 else U + alpha * dU
+            np.minimum(np.maximum(U_try, self._lb_all, out=U_try), self._ub_all, out=U_try)  # DAQP's box, rounding
             phi, cost, vsq = self.merit(U_try)
             if np.isfinite(phi) and (not line_search or phi <= phi0 - o.armijo * alpha * pred + tol):
                 accepted = True
@@ -401,14 +556,14 @@ class CondensedRti:
         else:
             ratio = (phi0 - phi) / (alpha * pred) if pred > tol else 1.0
             result = {"U": U_try, "lam": np.maximum(lam + alpha * (lam_qp[: self.N] - lam), 0.0), "alpha": alpha,
-                      "phi": phi, "ratio": float(ratio), "step_inf": float(np.max(np.abs(alpha * x[: self.nU]))),
+                      "phi": phi, "ratio": float(ratio), "step_inf": alpha * float(np.abs(x[: self.nU]).max()),
                       "vsq": vsq, "cost": cost}
         result.update(phi0=phi0, pred=pred, soft=soft, converged=converged, accepted=accepted)
         return result
 
     def speed_excess(self, vsq: np.ndarray) -> float:
         """max_k ||v_{k+1}|| - v_max of a plan [m/s] (negative: inside the speed limit of eq. 3)."""
-        return float(np.sqrt(max(float(np.max(vsq)), 0.0)) - self.spec.v_max)
+        return math.sqrt(max(float(vsq.max()), 0.0)) - self.spec.v_max
 
     def _trusted(self, it: dict) -> bool:
         """The judge of a single real-time iteration: converged, or a full step that the model predicted and that
