@@ -57,23 +57,39 @@ def _input_to_action_rows(u: np.ndarray, limits: np.ndarray, out: np.ndarray) ->
         out[i, 3] = u[i, 3] / tz_max
 
 
+@numba.njit(cache=True, inline="always")
+def _finite_row(row: np.ndarray) -> bool:  # pragma: no cover - compiled
+    for j in range(row.shape[0]):
+        if not np.isfinite(row[j]):
+            return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _clip_row_into(src: np.ndarray, dst: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """``dst = clip(src, -1, 1)`` (in place when ``dst`` is ``src``); True if an entry was clipped."""
+    hit = False
+    for j in range(src.shape[0]):
+        a = src[j]
+        if a > 1.0:
+            a = 1.0
+            hit = True
+        elif a < -1.0:
+            a = -1.0
+            hit = True
+        dst[j] = a
+    return hit
+
+
 @numba.njit(cache=True)
 def clip_actions(rows: np.ndarray, clipped: np.ndarray) -> int:
     """Clip ``rows`` (n, 4) into the box in place and flag clipped rows; returns the first row holding NaN/inf
     (rows are then left unchanged), or -1."""
     for i in range(rows.shape[0]):
-        for j in range(rows.shape[1]):
-            if not np.isfinite(rows[i, j]):
-                return i
+        if not _finite_row(rows[i]):
+            return i
     for i in range(rows.shape[0]):
-        clipped[i] = False
-        for j in range(rows.shape[1]):
-            if rows[i, j] > 1.0:
-                rows[i, j] = 1.0
-                clipped[i] = True
-            elif rows[i, j] < -1.0:
-                rows[i, j] = -1.0
-                clipped[i] = True
+        clipped[i] = _clip_row_into(rows[i], rows[i])
     return -1
 
 
@@ -84,25 +100,15 @@ def pack_actions(leader: np.ndarray, followers: np.ndarray, rows: np.ndarray, cl
     ``clipped`` are then left unchanged), or -1. The batched ``clip_actions`` of ``formation_env.vector_env``."""
     n_formations, m = followers.shape[0], followers.shape[1]
     for e in range(n_formations):
-        for j in range(leader.shape[1]):
-            if not np.isfinite(leader[e, j]):
-                return e * (m + 1)
+        if not _finite_row(leader[e]):
+            return e * (m + 1)
         for i in range(m):
-            for j in range(followers.shape[2]):
-                if not np.isfinite(followers[e, i, j]):
-                    return e * (m + 1) + i + 1
+            if not _finite_row(followers[e, i]):
+                return e * (m + 1) + i + 1
     for e in range(n_formations):
-        for i in range(m + 1):
-            clipped[e, i] = False
-            for j in range(rows.shape[2]):
-                a = leader[e, j] if i == 0 else followers[e, i - 1, j]
-                if a > 1.0:
-                    a = 1.0
-                    clipped[e, i] = True
-                elif a < -1.0:
-                    a = -1.0
-                    clipped[e, i] = True
-                rows[e, i, j] = a
+        clipped[e, 0] = _clip_row_into(leader[e], rows[e, 0])
+        for i in range(m):
+            clipped[e, i + 1] = _clip_row_into(followers[e, i], rows[e, i + 1])
     return -1
 
 
