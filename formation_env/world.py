@@ -438,7 +438,7 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
 
 @numba.njit(cache=True)
 def _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, truncated):  # pragma: no cover
-    """Formation b's rewards (minus the stage cost; 0 for a follower out of the team), ``terminated`` (a
+    """Formation b's rewards (minus the stage cost of eqs. 12 / 17; 0 for a follower out of the team), ``terminated`` (a
     termination code) and ``truncated`` (the time limit, unless terminated); returns 1 if its episode ended."""
     for i in range(reward.shape[1]):
         reward[b, i] = -metrics[b, 0, i] if active[b, i] else 0.0
