@@ -466,6 +466,16 @@ def _view3(arena, layout, i):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
+def _observed_views(arena, layout):  # pragma: no cover - compiled
+    """The arena's arrays that ``_observe_one`` reads: states, chi_hat_FL, bounds, received, age, u, u_hover,
+    u_scale, v_max, weights (both kernels unpack them here)."""
+    return (_view3(arena, layout, _STATES), _view2(arena, layout, _CHI_HAT), _view1(arena, layout, _BOUNDS),
+            _view3(arena, layout, _RECEIVED), _view2(arena, layout, _AGE), _view3(arena, layout, _U),
+            _view2(arena, layout, _U_HOVER), _view2(arena, layout, _U_SCALE), _view1(arena, layout, _V_MAX),
+            _view1(arena, layout, _WEIGHTS))
+
+
+@numba.njit(cache=True, inline="always")
 def _reference_rows(table, b):  # pragma: no cover - compiled
     """The v_hat rows (eq. 19) formation b reads: ``table[b]`` with one table per formation (``reference_path``),
     else the scenario's shared ``table[0]``."""
@@ -485,11 +495,7 @@ def _observe_source(parallel: bool):
                       include_position, message_start, terminate_on_disconnect, leader_obs, follower_obs, metrics,
                       visible, reason, active, ground):  # pragma: no cover
         """``_observe_one`` for the formations ``rows``, in ``n_chunks`` chunks (one scratch set per chunk)."""
-        states, chi_hat_FL, bounds = _view3(arena, layout, _STATES), _view2(arena, layout, _CHI_HAT), _view1(
-            arena, layout, _BOUNDS)
-        received, age, u = _view3(arena, layout, _RECEIVED), _view2(arena, layout, _AGE), _view3(arena, layout, _U)
-        u_hover, u_scale = _view2(arena, layout, _U_HOVER), _view2(arena, layout, _U_SCALE)
-        v_max, weights = _view1(arena, layout, _V_MAX), _view1(arena, layout, _WEIGHTS)
+        states, chi_hat_FL, bounds, received, age, u, u_hover, u_scale, v_max, weights = _observed_views(arena, layout)
         m = states.shape[1] - 1
         n = rows.shape[0]
         assert parallel in (True, False)  # the closure variable that tells the cache entries apart
@@ -526,11 +532,8 @@ def _step_source(parallel: bool, plant: bool):
         limit_rows, param_rows = _view2(arena, layout, _LIMIT), _view2(arena, layout, _PARAM)
         history, applied = _view3(arena, layout, _HISTORY), _view3(arena, layout, _APPLIED)
         gain_rows, force_rows = _view2(arena, layout, _GAIN), _view2(arena, layout, _FORCE)
-        true_u, states = _view2(arena, layout, _TRUE_U), _view3(arena, layout, _STATES)
-        chi_hat_FL, bounds = _view2(arena, layout, _CHI_HAT), _view1(arena, layout, _BOUNDS)
-        received, age, u = _view3(arena, layout, _RECEIVED), _view2(arena, layout, _AGE), _view3(arena, layout, _U)
-        u_hover, u_scale = _view2(arena, layout, _U_HOVER), _view2(arena, layout, _U_SCALE)
-        v_max, weights = _view1(arena, layout, _V_MAX), _view1(arena, layout, _WEIGHTS)
+        true_u = _view2(arena, layout, _TRUE_U)
+        states, chi_hat_FL, bounds, received, age, u, u_hover, u_scale, v_max, weights = _observed_views(arena, layout)
         n_formations, n_agents = states.shape[0], states.shape[1]
         m = n_agents - 1
         flat_states = states.reshape(n_formations * n_agents, dynamics.STATE_DIM)
