@@ -128,6 +128,44 @@ def bench_env(seconds: float, batched: bool) -> None:
     click.echo(run_env_bench(seconds, batched=batched))
 
 
+@bench.command("suite")
+@click.option("--quick", is_flag=True, help="The --quick size (target: under 2 minutes).")
+@click.option("--controllers", default=None, help="Follower controllers (default: the suite's).")
+@click.option("--conditions", default=None, help="Conditions (default: all).")
+@click.option("--episodes", type=click.IntRange(min=1), default=None, help="Episodes per cell (default: the size's).")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: the cores).")
+@click.option("--out", default=None, type=click.Path(file_okay=False),
+              help="Keep the suite's files here (default: a temporary folder).")
+def bench_suite(quick: bool, controllers: str | None, conditions: str | None, episodes: int | None,
+                workers: int | None, out: str | None) -> None:
+    """Time the robustness suite at its default size (or --quick) against its targets (20 min; --quick 2 min),
+    with the share of flying time per controller and per condition."""
+    import os
+    import tempfile
+
+    from baselines.cells import default_workers
+    from baselines.suite import DEFAULT_EPISODES, QUICK_EPISODES, run_suite, time_shares
+
+    workers = workers or default_workers()
+    target = 120.0 if quick else 1200.0
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = out or os.path.join(tmp, "suite")
+        result = run_suite(controllers=controllers, conditions=conditions, episodes=episodes, quick=quick,
+                           out=folder, workers=workers, log=lambda m: click.echo(m, err=True), plots=False)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    size = episodes or (QUICK_EPISODES if quick else DEFAULT_EPISODES)
+    click.echo(f"suite {'--quick' if quick else 'default size'}: {len(result.rows)} cells x {size} episodes, "
+               f"{workers} workers, load average {load:.1f} at the end on {default_workers()} cores")
+    click.echo(f"wall time {result.seconds:.1f} s, target {target:.0f} s: {result.seconds / target:.2f} of the "
+               f"target ({'met' if result.seconds <= target else 'NOT met'})")
+    shares = time_shares(result.episodes)
+    for kind in ("controller", "condition"):
+        ranked = sorted(shares[kind].items(), key=lambda kv: -kv[1])
+        click.echo(f"share of flying time per {kind}: " + ", ".join(f"{k} {v:.1%}" for k, v in ranked))
+    if result.interrupted:
+        raise click.exceptions.Exit(130)
+
+
 @bench.command("nmpc")
 @click.option("--steps", default=200, show_default=True, help="Closed-loop steps per controller.")
 @click.option("--quick", is_flag=True, help="Fewer steps and followers (smoke test); with --sweep: issue 7's starts.")
@@ -202,7 +240,9 @@ def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solver
 @click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
 @click.option("--episodes", type=click.IntRange(min=1), default=None,
               help="Episodes per controller (and condition); default 20 (--suite --quick: 2).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Episodes use seeds seed .. seed+episodes-1.")
+@click.option("--seed", type=click.IntRange(min=0), default=1_000_000, show_default=True,
+              help="Episodes use seeds seed .. seed+episodes-1 (evaluation seeds start at 1,000,000: training "
+                   "never uses them, baselines.seeds; a learned controller whose training seeds overlap is refused).")
 @click.option("--out", "out", default=None, type=click.Path(file_okay=False),
               help="Output folder (default: evaluation; with --suite: suite).")
 @click.option("--max-cycles", type=click.IntRange(min=1), default=None,
@@ -210,34 +250,50 @@ def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solver
 @click.option("--leaders", default=None,
               help=f"Comma-separated leaders ({', '.join(controllers.leader_names())}); default: nmpc,pd when the "
                    "NMPC is available, else pd; with --suite: nmpc.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Processes the episodes of controllers without a batched form (the NMPC) are spread over "
+                   "(default: the number of cores); the results do not depend on it.")
+@click.option("--address", default=None, metavar="RAY_ADDRESS",
+              help="Spread the episodes over a Ray cluster ('auto', 'local' for a local instance, or "
+                   "ray://host:10001); needs Ray (the rllib extra).")
+@click.option("--resume", is_flag=True,
+              help="--suite: keep the finished cells of an interrupted run in --out/cells (same settings) and fly "
+                   "the rest.")
 @click.option("--no-plots", is_flag=True, help="Write the tables only.")
 @click.option("--progress/--no-progress", default=True, show_default=True)
 def evaluate_command(controllers, suite, conditions, quick, scenario, episodes, seed, out, max_cycles, leaders,
-                     no_plots, progress):
+                     workers, address, resume, no_plots, progress):
     """Fly every controller on the same seeds; write table.md / table.csv / episodes.csv and plots to --out.
 
+    Every figure has its 95 % interval (Wilson for rates, stratified bootstrap for means; baselines.intervals).
+    A controller ppo:DIR/* (or a folder with a seeds.json) is a seed set: every training run flies every episode.
     With --suite robustness: every controller under every condition of the suite (same seeds), suite.md /
-    suite.csv / suite_episodes.csv / suite_heatmap.png in --out.
+    suite.csv / suite_episodes.csv / suite_aggregate.csv / suite_heatmap.png / suite_profile.png in --out.
     """
+    from baselines.cells import default_workers
+
+    workers = workers or default_workers()
     if suite is None:
-        given = [name for name, value in (("--conditions", conditions), ("--quick", quick)) if value]
+        given = [name for name, value in (("--conditions", conditions), ("--quick", quick), ("--resume", resume))
+                 if value]
         if given:
             raise click.UsageError(f"{' and '.join(given)} can only be used with --suite")
         _evaluate(controllers or "nmpc,ppo,pd", scenario, episodes or 20, seed, out or "evaluation", max_cycles,
-                  leaders, no_plots, progress)
+                  leaders, no_plots, progress, workers, address)
     else:
         _suite(suite, controllers, conditions, quick, scenario, episodes, seed, out or "suite", max_cycles,
-               leaders, no_plots, progress)
+               leaders, no_plots, progress, workers, address, resume)
 
 
 def _evaluate(controllers: str, scenario: str, episodes: int, seed: int, out: str, max_cycles: int | None,
-              leaders: str | None, no_plots: bool, progress: bool) -> None:
+              leaders: str | None, no_plots: bool, progress: bool, workers: int = 1, address: str | None = None
+              ) -> None:
     from baselines.evaluate import evaluate
 
     try:
         result = evaluate(controllers, scenario=scenario, episodes=episodes, seed=seed, out=out,
                           max_cycles=max_cycles, leaders=leaders, plots=not no_plots, progress=progress,
-                          log=click.echo)
+                          log=click.echo, workers=workers, address=address)
     except (ValueError, RuntimeError, OSError) as exc:  # OSError: --out not writable (FileNotFoundError too)
         raise click.ClickException(str(exc)) from exc
     click.echo(result.files["table_md"].read_text())
@@ -247,7 +303,7 @@ def _evaluate(controllers: str, scenario: str, episodes: int, seed: int, out: st
 
 def _suite(suite: str, controllers: str | None, conditions: str | None, quick: bool, scenario: str,
            episodes: int | None, seed: int, out: str, max_cycles: int | None, leaders: str | None, no_plots: bool,
-           progress: bool) -> None:
+           progress: bool, workers: int = 1, address: str | None = None, resume: bool = False) -> None:
     from baselines.suite import DEFAULT_LEADERS, run_suite, suite_conditions
 
     try:
@@ -260,7 +316,8 @@ def _suite(suite: str, controllers: str | None, conditions: str | None, quick: b
         result = run_suite(suite, controllers=controllers, conditions=conditions, scenario=scenario,
                            episodes=episodes, seed=seed, max_cycles=max_cycles, leaders=leaders or DEFAULT_LEADERS,
                            quick=quick, out=out, plots=not no_plots, progress=progress,
-                           log=lambda m: click.echo(m, err=True), command=command)
+                           log=lambda m: click.echo(m, err=True), command=command, workers=workers,
+                           address=address, resume=resume)
     except (ValueError, RuntimeError, OSError) as exc:
         raise click.ClickException(str(exc)) from exc
     if "suite_md" in result.files:

@@ -71,12 +71,17 @@ class Controller:
             (``name:PATH`` only).
         family: ``family(env, **kwargs) -> {agent: policy}`` for every agent *including the leader*, if this
             controller can lead (then it is a valid ``--leaders`` name and a fixed policy of the adapters).
-        batchable: the family's leader policy is stateless and has ``batch(obs (E, n)) -> actions (E, 4)``, so one
-            object may lead many formations at once (``baselines.ppo.adapters.batched_leader``).
+        batchable: every policy ``make`` (and ``family``) returns is stateless and has ``batch(obs (E, n)) ->
+            actions (E, 4)``, the same action per row as its single call: one object may fly that agent in many
+            formations at once (the leader of ``baselines.ppo.adapters.batched_leader``; the batched evaluation of
+            ``baselines.cells``, one ``vector_env`` per cell).
         own_leader: ``make`` returns its own leader policy and ignores ``leader`` (a controller that learned the
             leader too); tables label the leader by this controller.
         missing: ``missing() -> str | None``: why this controller cannot be built on this machine (an optional
             dependency or a shipped file absent), None when it can. Checked before a run starts.
+        training: ``training(path) -> dict | None``: the saved training settings of a learned controller
+            (``TrainConfig`` as a dict), from which ``baselines.seeds`` derives the env seeds its training used; None
+            for a controller that was not trained.
     """
 
     name: str
@@ -87,6 +92,7 @@ class Controller:
     batchable: bool = False
     own_leader: bool = False
     missing: Callable[[], str | None] | None = field(default=None, compare=False)
+    training: Callable[[str | None], Mapping[str, Any] | None] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or ":" in self.name or "," in self.name \
@@ -97,8 +103,6 @@ class Controller:
             raise ValueError(f"controller {self.name!r}: path must be one of {PATH_MODES}, got {self.path!r}")
         if not callable(self.make):
             raise TypeError(f"controller {self.name!r}: make must be callable, got {self.make!r}")
-        if self.batchable and self.family is None:
-            raise ValueError(f"controller {self.name!r}: batchable needs a family (it is about the leader)")
 
     @property
     def can_lead(self) -> bool:
@@ -110,6 +114,10 @@ class Controller:
         """How to name it: ``pd``, ``ppo[:PATH]`` or ``rllib:PATH``."""
         return {"none": self.name, "optional": f"{self.name}, {self.name}:PATH", "required": f"{self.name}:PATH"
                 }[self.path]
+
+    def training_config(self, path: str | None) -> Mapping[str, Any] | None:
+        """The saved training settings behind ``path`` (``training``), None for a controller not trained."""
+        return None if self.training is None else self.training(path)
 
     def problem(self) -> str | None:
         """``missing()`` (None when the controller can be built here)."""
@@ -127,7 +135,8 @@ _REGISTRY: dict[str, Controller] = {}
 
 def register(name: str, make: ControllerFactory | None = None, *, description: str = "", path: str = "none",
              family: FamilyFactory | None = None, batchable: bool = False, own_leader: bool = False,
-             missing: Callable[[], str | None] | None = None, replace: bool = False) -> Any:
+             missing: Callable[[], str | None] | None = None, replace: bool = False,
+             training: Callable[[str | None], Mapping[str, Any] | None] | None = None) -> Any:
     """Register a controller (see ``Controller`` for the fields); returns the ``Controller``.
 
     With ``family`` and no ``make``, ``make`` flies the family's followers with the requested leader. With neither,
@@ -135,7 +144,7 @@ def register(name: str, make: ControllerFactory | None = None, *, description: s
     A name registered already raises ``ValueError`` unless ``replace=True``.
     """
     def add(factory: ControllerFactory) -> Controller:
-        entry = Controller(name, factory, description, path, family, batchable, own_leader, missing)
+        entry = Controller(name, factory, description, path, family, batchable, own_leader, missing, training)
         if name in _REGISTRY and not replace:
             raise ValueError(f"controller {name!r} is registered already (pass replace=True to replace it)")
         _REGISTRY[name] = entry
@@ -325,6 +334,13 @@ def _make_rllib(env: Any, path: str | None, leader: LeaderFactory) -> dict[str, 
     return make_rllib_policies(env, path, leader if trained == "learned" else leader_factory(trained))
 
 
+def _ppo_training(path: str | Path | None) -> Mapping[str, Any] | None:
+    """The ``train_config`` saved in a PPO policy zip (``baselines.ppo.policy.read_meta``)."""
+    from baselines.ppo.policy import read_meta, resolve_path
+
+    return read_meta(resolve_path(path)).get("train_config")
+
+
 def _robust_missing() -> str | None:
     if not ROBUST_PPO_FILE.exists():
         return (f"the shipped robust PPO policy {ROBUST_PPO_FILE} is missing; train it with "
@@ -342,9 +358,10 @@ register("nmpc", family=_nmpc_family, missing=_nmpc_missing,
          description="the paper's NMPC (leader and followers; the 'nmpc' extra)")
 register("pd", family=_pd_family, batchable=True, description="the PD baseline (leader and followers)")
 register("hover", family=_hover_family, batchable=True, description="always the hover action")
-register("ppo", _make_ppo, path="optional", missing=_ppo_missing,
+register("ppo", _make_ppo, path="optional", missing=_ppo_missing, batchable=True, training=_ppo_training,
          description="PPO followers: the shipped nominal policy, or ppo:PATH (a policy zip or a run folder)")
-register("ppo-robust", _make_ppo_robust, missing=_robust_missing,
+register("ppo-robust", _make_ppo_robust, missing=_robust_missing, batchable=True,
+         training=lambda path: _ppo_training(ROBUST_PPO_FILE),
          description=f"the shipped robust PPO follower policy ({ROBUST_PPO_FILE.name}, `{ROBUST_PPO_COMMAND}`)")
 register("rllib", _make_rllib, path="required", own_leader=True, missing=_rllib_missing,
          description="RLlib PPO team: rllib:DIR, a checkpoint or run folder of `formation-env rllib train` (its "

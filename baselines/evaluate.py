@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,16 @@ import numpy as np
 
 import formation_env
 from baselines import controllers
-from baselines.rollout import FORMATION_THRESHOLD, Trajectory, run_episode
+from baselines.intervals import (
+    DEFAULT_INTERVALS,
+    IntervalSettings,
+    format_interval,
+    rate_interval,
+    scaled,
+    stratified_bootstrap,
+)
+from baselines.rollout import FORMATION_THRESHOLD, HOLD_SECONDS, Trajectory
+from baselines.seeds import EVAL_SEED_BASE, check_disjoint, expand_seed_set
 from formation_env.rewards import input_error
 
 FINAL_FRACTION = 0.25
@@ -63,6 +73,23 @@ class ControllerSpec:
     @property
     def label(self) -> str:
         return self.entry.label(self.path)
+
+    def members(self) -> tuple[tuple[str, str | None, str], ...]:
+        """``(kind, path, train_seed)`` per training run: several for a seed set (``path`` a glob such as
+        ``runs/nominal/*``, or a folder with a ``seeds.json`` manifest: ``baselines.seeds.expand_seed_set``), else
+        one with ``train_seed`` ``""``."""
+        runs = expand_seed_set(self.path) if self.path is not None else None
+        if runs is None:
+            return ((self.kind, self.path, ""),)
+        return tuple((self.kind, str(path), label) for path, label in runs)
+
+    def check_training_seeds(self, eval_seeds: Sequence[int]) -> None:
+        """``ValueError`` if an evaluation seed is among the training env seeds of one of the members
+        (``baselines.seeds.check_disjoint``, from the policy's saved training settings)."""
+        for _kind, path, train_seed in self.members():
+            config = self.entry.training_config(path)
+            check_disjoint(f"{self.label}" + (f" (training seed {train_seed})" if train_seed else ""), config,
+                           eval_seeds)
 
     @classmethod
     def parse(cls, text: str) -> ControllerSpec:
@@ -127,26 +154,25 @@ def leader_label(controller: ControllerSpec, leader: str) -> str:
     return controller.label if controller.entry.own_leader else leader
 
 
-def fly(env: Any, policies: dict[str, Any], seeds: Sequence[int], progress: Callable[[int], None] | None = None
-        ) -> tuple[list[Trajectory], list[EpisodeMetrics]]:
-    """Fly ``policies`` in ``env`` once per seed (``run_episode``) and measure each episode (``episode_metrics``)."""
-    trajs, metrics = [], []
-    for s in seeds:
-        traj = run_episode(env, policies, seed=s, progress=progress)
-        trajs.append(traj)
-        metrics.append(episode_metrics(traj, env, s))
-    return trajs, metrics
-
-
 @dataclass
 class EpisodeMetrics:
-    """The measured figures of one episode (see the module docstring)."""
+    """The measured figures of one episode (see the module docstring).
+
+    ``outcome`` is ``Trajectory.outcome`` (held / lost / never, the held-formation rule); ``reached`` is
+    ``outcome == "held"`` in an episode without a crash. Compute: medians over the episode's steps [ms] of one
+    follower policy call (mean over the followers of a step) and of the leader's, wall and CPU time, **without the
+    first call of a policy** (its one-off start-up cost, in ``first_call_ms`` when this episode holds it, else NaN).
+    ``train_seed`` names the training run of a seed-set controller (``""`` otherwise); ``wall_s`` the wall time
+    the episode took to fly, env and every policy [s] (a batched episode: its share). ``compute_steps`` holds the
+    per-step times the medians come from (not written to the CSVs; the tables pool them over episodes).
+    """
 
     seed: int
     steps: int
     crashed: bool
     termination_reason: str
     reached: bool
+    outcome: str
     time_to_formation: float
     final_rms: float
     mean_error: float
@@ -157,18 +183,51 @@ class EpisodeMetrics:
     effort: float
     follower_compute_ms: float
     leader_compute_ms: float
+    follower_cpu_ms: float = float("nan")
+    leader_cpu_ms: float = float("nan")
+    first_call_ms: float = float("nan")
     leader_velocity_error: float = float("nan")
     leader_velocity_error_final: float = float("nan")
+    train_seed: str = ""
+    wall_s: float = float("nan")
+    compute_steps: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
+
+    def row(self) -> dict[str, Any]:
+        """The CSV row: every field but ``compute_steps``."""
+        return {k: v for k, v in asdict(self).items() if k != "compute_steps"}
 
 
-def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float = FINAL_FRACTION
-                    ) -> EpisodeMetrics:
-    """Measure one recorded episode of ``env`` (the env that flew it, for the agents' parameters)."""
+CSV_EPISODE_FIELDS = [f for f in EpisodeMetrics.__dataclass_fields__ if f != "compute_steps"]
+
+
+def _step_times(times: np.ndarray, skip_first: bool) -> dict[str, np.ndarray]:
+    """Per-step follower (mean over the followers called) and leader times [ms] of a (K, M + 1) array, the
+    policy's first call (step 0) left out when ``skip_first``."""
+    if times is None or times.size == 0:
+        return {"follower": np.empty(0), "leader": np.empty(0)}
+    times = times[1:] if skip_first else times
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a step with every follower failed: NaN
+        follower = np.nanmean(times[:, 1:], axis=1) * 1e3
+    return {"follower": follower[np.isfinite(follower)], "leader": times[:, 0] * 1e3}
+
+
+def _median(values: np.ndarray) -> float:
+    return float(np.median(values)) if values.size else float("nan")
+
+
+def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float = FINAL_FRACTION,
+                    first_call: bool = False, train_seed: str = "") -> EpisodeMetrics:
+    """Measure one recorded episode of ``env`` (the env that flew it, for the agents' parameters).
+
+    ``first_call``: this episode's step 0 was the first call of its policies (then it is left out of the compute
+    figures and reported as ``first_call_ms``, the sum over the agents' first calls)."""
     base = getattr(env, "unwrapped", env)
     followers = base.possible_agents[1:]
     steps = traj.actions.shape[0]
     ttf = traj.time_to_formation(FORMATION_THRESHOLD)
     crashed = bool(traj.termination_reason)
+    outcome = traj.outcome(FORMATION_THRESHOLD, HOLD_SECONDS)
     final_seconds = final_fraction * base.max_cycles * base.scenario.delta
     v_max = np.array([base.agent_params(a).v_max for a in followers])
     effort = []
@@ -177,13 +236,19 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         effort.append(np.sum(input_error(u, base.agent_params(agent)) ** 2, axis=-1))
     team = traj.team()  # followers in the team (a failed follower is left out from its failure on)
     speed = np.where(team, traj.speed[:, 1:], np.nan)
+    skip = first_call and steps > 1
+    wall = _step_times(traj.compute_time, skip)
+    cpu = _step_times(traj.cpu_time, skip) if traj.cpu_time is not None else _step_times(np.empty(0), False)
+    first = float(np.nansum(traj.compute_time[0]) * 1e3) if first_call and steps else float("nan")
+    reached = outcome == "held" and not crashed
     return EpisodeMetrics(
         seed=seed,
         steps=steps,
         crashed=crashed,
         termination_reason=traj.termination_reason,
-        reached=bool(np.isfinite(ttf)) and not crashed,
-        time_to_formation=float(ttf),
+        reached=reached,
+        outcome=outcome,
+        time_to_formation=float(ttf) if reached else float("nan"),
         final_rms=float("nan") if crashed else traj.final_rms_error(final_seconds),
         mean_error=float(np.mean(traj.formation_error[team])),
         connected=float(np.mean((traj.connected | ~team).all(axis=1))),
@@ -191,38 +256,118 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         peak_speed=float(np.nanmax(speed)),
         peak_speed_time=float(traj.t[np.nanargmax(np.nanmax(speed, axis=1))]),
         effort=float(np.mean(np.asarray(effort).T[team[1:]])),
-        follower_compute_ms=float(np.nanmean(traj.compute_time[:, 1:]) * 1e3),
-        leader_compute_ms=float(np.mean(traj.compute_time[:, 0]) * 1e3),
+        follower_compute_ms=_median(wall["follower"]),
+        leader_compute_ms=_median(wall["leader"]),
+        follower_cpu_ms=_median(cpu["follower"]),
+        leader_cpu_ms=_median(cpu["leader"]),
+        first_call_ms=first,
         leader_velocity_error=float(np.mean(traj.velocity_error[1:, 0])),
         leader_velocity_error_final=float(np.mean(traj.velocity_error[1:, 0][traj.t[1:] >= traj.t[-1] - final_seconds
                                                                                ])),
+        train_seed=train_seed,
+        compute_steps={f"{role}_{kind}": times[role].astype(np.float32)
+                       for kind, times in (("wall", wall), ("cpu", cpu)) for role in ("follower", "leader")},
     )
 
 
-def _nanmean(values: Sequence[float]) -> float:
-    finite = [v for v in values if np.isfinite(v)]
-    return float(np.mean(finite)) if finite else float("nan")
+INTERVAL_FIGURES = ("reached_pct", "lost_pct", "never_pct", "crashed_pct", "time_to_formation_s", "final_rms_cm",
+                    "connected_pct", "speed_violation_pct", "effort", "follower_compute_ms", "leader_compute_ms",
+                    "leader_velocity_error")
+"""The figures of ``summarise`` that carry ``<figure>_lo`` / ``<figure>_hi`` columns."""
+SEED_SPREAD_FIGURES = ("reached_pct", "final_rms_cm", "time_to_formation_s")
+"""Figures whose spread over training seeds a seed-set row reports (``<figure>_seed_min`` / ``_seed_max``)."""
 
 
-def summarise(metrics: Sequence[EpisodeMetrics]) -> dict[str, float]:
-    """Aggregate episode metrics into one table row (numbers only)."""
+def _strata(metrics: Sequence[EpisodeMetrics]) -> dict[str, list[EpisodeMetrics]]:
+    groups: dict[str, list[EpisodeMetrics]] = {}
+    for m in metrics:
+        groups.setdefault(m.train_seed, []).append(m)
+    return groups
+
+
+def _pooled(metrics: Sequence[EpisodeMetrics], key: str) -> np.ndarray:
+    arrays = [m.compute_steps.get(key, np.empty(0)) for m in metrics]
+    return np.concatenate(arrays) if arrays else np.empty(0)
+
+
+def _figures(metrics: Sequence[EpisodeMetrics], settings: IntervalSettings, with_intervals: bool
+             ) -> dict[str, Any]:
+    """The figures of one set of episodes, with their intervals (stratified by ``train_seed``)."""
+    groups = list(_strata(metrics).values())
+    rows: dict[str, Any] = {}
+
+    def rate(name: str, pick: Callable[[EpisodeMetrics], bool]) -> None:
+        est = rate_interval([[pick(m) for m in g] for g in groups], settings) if with_intervals else \
+            (float(np.mean([pick(m) for m in metrics])), math.nan, math.nan)
+        rows[name], rows[name + "_lo"], rows[name + "_hi"] = scaled(est, 100.0)
+
+    def mean(name: str, pick: Callable[[EpisodeMetrics], float], factor: float = 1.0,
+             keep: Callable[[EpisodeMetrics], bool] = lambda m: True, statistic: Callable = np.mean) -> None:
+        strata = [[pick(m) for m in g if keep(m)] for g in groups]
+        if with_intervals:
+            est = stratified_bootstrap(strata, statistic, settings)
+        else:
+            values = np.array([v for s in strata for v in s], dtype=np.float64)
+            values = values[np.isfinite(values)]
+            est = (float(statistic(values)) if values.size else math.nan, math.nan, math.nan)
+        rows[name], rows[name + "_lo"], rows[name + "_hi"] = scaled(est, factor)
+
+    rate("reached_pct", lambda m: m.reached)
+    rate("lost_pct", lambda m: m.outcome == "lost")
+    rate("never_pct", lambda m: m.outcome == "never")
+    rate("crashed_pct", lambda m: m.crashed)
+    mean("time_to_formation_s", lambda m: m.time_to_formation, keep=lambda m: m.reached)
+    mean("final_rms_cm", lambda m: m.final_rms, 100.0, keep=lambda m: not m.crashed)
+    mean("connected_pct", lambda m: m.connected, 100.0)
+    mean("speed_violation_pct", lambda m: m.speed_violations, 100.0)
+    mean("effort", lambda m: m.effort)
+    mean("leader_velocity_error", lambda m: m.leader_velocity_error)
+    # compute: the median over the episodes' medians, with its bootstrap interval; p99 over the pooled steps
+    mean("follower_compute_ms", lambda m: m.follower_compute_ms, statistic=np.median)
+    mean("leader_compute_ms", lambda m: m.leader_compute_ms, statistic=np.median)
+    return rows
+
+
+def summarise(metrics: Sequence[EpisodeMetrics], settings: IntervalSettings | None = DEFAULT_INTERVALS
+              ) -> dict[str, Any]:
+    """Aggregate episode metrics into one table row (numbers only): every figure of ``INTERVAL_FIGURES`` with its
+    95 % interval (``<figure>_lo``, ``<figure>_hi``; ``settings=None`` skips the intervals, NaN), the compute p99
+    and CPU medians over the pooled steps (first calls left out), the mean first-call cost, and for a seed-set
+    controller the number of training seeds and the per-seed spread of ``SEED_SPREAD_FIGURES``."""
     n = len(metrics)
+    if n == 0:
+        raise ValueError("summarise needs at least one episode")
+    with_intervals = settings is not None
+    settings = settings or DEFAULT_INTERVALS
+    groups = _strata(metrics)
     rms = [m.final_rms for m in metrics if not m.crashed]
-    return {
+
+    def p99(key: str) -> float:
+        values = _pooled(metrics, key)
+        return float(np.percentile(values, 99)) if values.size else float("nan")
+
+    first = [m.first_call_ms for m in metrics if np.isfinite(m.first_call_ms)]
+    row: dict[str, Any] = {
         "episodes": n,
+        "train_seeds": len(groups) if any(groups) else 0,
         "crashes": sum(m.crashed for m in metrics),
-        "reached_pct": 100.0 * sum(m.reached for m in metrics) / n,
-        "time_to_formation_s": _nanmean([m.time_to_formation for m in metrics if m.reached]),
-        "final_rms_cm": 100.0 * _nanmean(rms),
+        **_figures(metrics, settings, with_intervals),
         "final_rms_cm_std": 100.0 * float(np.std(rms)) if rms else float("nan"),
-        "connected_pct": 100.0 * float(np.mean([m.connected for m in metrics])),
-        "speed_violation_pct": 100.0 * float(np.mean([m.speed_violations for m in metrics])),
         "peak_speed": float(np.max([m.peak_speed for m in metrics])),
-        "effort": float(np.mean([m.effort for m in metrics])),
-        "follower_compute_ms": float(np.mean([m.follower_compute_ms for m in metrics])),
-        "leader_compute_ms": float(np.mean([m.leader_compute_ms for m in metrics])),
-        "leader_velocity_error": float(np.mean([m.leader_velocity_error for m in metrics])),
+        "follower_compute_p99_ms": p99("follower_wall"),
+        "leader_compute_p99_ms": p99("leader_wall"),
+        "follower_cpu_ms": _median(_pooled(metrics, "follower_cpu")),
+        "leader_cpu_ms": _median(_pooled(metrics, "leader_cpu")),
+        "first_call_ms": float(np.mean(first)) if first else float("nan"),
     }
+    if len(groups) > 1:
+        per_seed = [_figures(g, settings, False) for g in groups.values()]
+        for name in SEED_SPREAD_FIGURES:
+            values = [f[name] for f in per_seed if math.isfinite(f[name])]
+            row[name + "_seed_min"] = min(values) if values else float("nan")
+            row[name + "_seed_max"] = max(values) if values else float("nan")
+    row.update(settings.columns() if with_intervals else {})
+    return row
 
 
 @dataclass
@@ -239,7 +384,7 @@ def evaluate(
     controllers: str | Sequence[str] = "nmpc,ppo,pd",
     scenario: Any = "paper-2",
     episodes: int = 20,
-    seed: int = 0,
+    seed: int = EVAL_SEED_BASE,
     out: str | Path | None = "evaluation",
     max_cycles: int | None = None,
     leaders: str | Sequence[str] | None = None,
@@ -248,63 +393,82 @@ def evaluate(
     plots: bool = True,
     progress: bool = False,
     log: Callable[[str], None] | None = print,
+    workers: int = 1,
+    address: str | None = None,
+    intervals: IntervalSettings = DEFAULT_INTERVALS,
 ) -> EvaluationResult:
     """Fly every controller with every leader on the same seeds; write ``table.md``, ``table.csv``,
     ``episodes.csv`` and the plots into ``out`` (unless ``out`` is None).
 
     Args:
-        controllers: follower controllers, ``"nmpc,ppo:PATH,pd"`` or a list.
+        controllers: follower controllers, ``"nmpc,ppo:PATH,pd"`` or a list; ``ppo:DIR/*`` (or a folder with a
+            ``seeds.json``) is a seed set: every training run flies every seed, and the row aggregates them.
         scenario: scenario name or ``Scenario``.
         episodes: episodes per controller and leader (seeds ``seed .. seed + episodes - 1``).
+        seed: the first evaluation seed (default ``baselines.seeds.EVAL_SEED_BASE``; a learned controller's
+            training seeds may not be among the evaluation seeds).
         max_cycles: episode length (default: the scenario's, 800 steps = 40 s).
         leaders: ``"nmpc,pd"`` etc. (the registry's leading controllers); default both when the NMPC imports,
             else ``pd``.
         env_options: options of ``formation_env.parallel_env`` (noise, message loss ...).
         nmpc_kwargs: passed to ``baselines.nmpc.make_policies``.
+        plots: write the two plots (skipped with a warning when matplotlib does not import).
+        workers: processes the episodes of controllers without a batched form are spread over (1: this
+            process); ``address``: a Ray cluster instead (``baselines.cells``).
+        intervals: how the intervals are computed (``baselines.intervals``).
     """
     specs = parse_controllers(controllers)
     leader_list = parse_leaders(leaders)
     check_available(specs, leader_list)
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    seeds = [seed + i for i in range(episodes)]
+    for spec in specs:
+        spec.check_training_seeds(seeds)
     if out is not None:
         check_writable(Path(out))  # before flying a single episode
-    seeds = [seed + i for i in range(episodes)]
+    from baselines.cells import Cell, run_cells
+
     # a controller that flies its own leader flies once, not once per requested leader
     runs = [(leader, spec) for i, leader in enumerate(leader_list) for spec in specs
             if i == 0 or not spec.entry.own_leader]
-    rows: list[dict] = []
-    all_metrics: dict[tuple[str, str], list[EpisodeMetrics]] = {}
-    all_trajs: dict[tuple[str, str], list[Trajectory]] = {}
+    keys: list[tuple[str, str]] = []
+    for leader, spec in runs:
+        key = (spec.label, leader_label(spec, leader))
+        while key in keys:  # the same controller named twice
+            key = (key[0] + "'", key[1])
+        keys.append(key)
+    cells = [Cell(key, scenario, dict(env_options or {}), spec.members(), leader, tuple(seeds), max_cycles,
+                  nmpc_kwargs) for key, (leader, spec) in zip(keys, runs)]
     bar = None
     if progress:
         from tqdm import tqdm
 
         n_steps = formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {})).max_cycles
-        bar = tqdm(total=len(runs) * episodes * n_steps, unit="step", desc="evaluate")
-    for leader, spec in runs:
-        env = formation_env.parallel_env(scenario, max_cycles=max_cycles, **(env_options or {}))
-        policies = make_policies(env, spec, leader, nmpc_kwargs)
-        trajs, metrics = fly(env, policies, seeds, progress=bar.update if bar is not None else None)
-        lead = leader_label(spec, leader)
-        key = (spec.label, lead)
-        while key in all_trajs:  # the same controller named twice
-            key = (key[0] + "'", lead)
+        bar = tqdm(total=sum(len(c.members) for c in cells) * episodes * n_steps, unit="step", desc="evaluate")
+    try:
+        results = run_cells(cells, workers, address, keep_trajectories=True,
+                            progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    rows: list[dict] = []
+    all_metrics: dict[tuple[str, str], list[EpisodeMetrics]] = {}
+    all_trajs: dict[tuple[str, str], list[Trajectory]] = {}
+    for key, (metrics, trajs) in zip(keys, results):
         all_trajs[key], all_metrics[key] = trajs, metrics
-        row = {"controller": key[0], "leader": lead, **summarise(metrics)}
+        row = {"controller": key[0], "leader": key[1], **summarise(metrics, intervals)}
         rows.append(row)
         if log is not None:
-            log(f"{key[0]:>12s} | leader {lead:4s} | reached {row['reached_pct']:5.1f} % | "
+            log(f"{key[0]:>12s} | leader {key[1]:4s} | reached {row['reached_pct']:5.1f} % | "
                 f"final RMS {row['final_rms_cm']:6.2f} cm | ttf {row['time_to_formation_s']:5.2f} s | "
                 f"compute {row['follower_compute_ms']:.3f} ms")
-        env.close()
-    if bar is not None:
-        bar.close()
     files: dict[str, Path] = {}
     if out is not None:
         try:
             files = write_outputs(Path(out), rows, all_metrics, all_trajs, plots=plots,
-                                  header=_header(scenario, episodes, seed, max_cycles, env_options))
+                                  header=_header(scenario, episodes, seed, max_cycles, env_options), log=log,
+                                  intervals=intervals)
         except OSError as exc:  # keep the results: print the table, then say what failed
             if log is not None:
                 log(markdown_table(rows))
@@ -337,66 +501,99 @@ COLUMNS = [
     ("controller", "controller", "{}"),
     ("leader", "leader", "{}"),
     ("episodes", "episodes", "{:d}"),
-    ("crashes", "crashes", "{:d}"),
-    ("reached_pct", "reached formation [%]", "{:.0f}"),
+    ("reached_pct", "reached and held [%]", "{:.0f}"),
+    ("lost_pct", "reached, lost [%]", "{:.0f}"),
+    ("never_pct", "never reached [%]", "{:.0f}"),
+    ("crashed_pct", "crashed [%]", "{:.0f}"),
     ("time_to_formation_s", "time to formation [s]", "{:.2f}"),
     ("final_rms_cm", "final RMS error [cm]", "{:.2f}"),
     ("connected_pct", "connected [% steps]", "{:.1f}"),
     ("speed_violation_pct", "speed violations [% steps]", "{:.2f}"),
     ("peak_speed", "peak follower speed [m/s]", "{:.3f}"),
     ("effort", "control effort", "{:.2e}"),
-    ("follower_compute_ms", "follower compute [ms/step]", "{:.4f}"),
-    ("leader_compute_ms", "leader compute [ms/step]", "{:.4f}"),
+    ("follower_compute_ms", "follower compute p50 [ms/step]", "{:.3f}"),
+    ("follower_compute_p99_ms", "follower p99 [ms]", "{:.3f}"),
+    ("follower_cpu_ms", "follower CPU p50 [ms]", "{:.3f}"),
+    ("leader_compute_ms", "leader compute p50 [ms/step]", "{:.3f}"),
+    ("first_call_ms", "first call [ms]", "{:.1f}"),
     ("leader_velocity_error", "leader e_vL [m/s]", "{:.4f}"),
 ]
+"""The ``table.md`` columns: (key, title, format). A figure with ``<key>_lo`` / ``<key>_hi`` in its row is printed
+with its interval, ``0.48 [0.41, 0.55]``."""
+
+
+def format_cell(row: dict, key: str, fmt: str) -> str:
+    """One table cell: the figure, ``[lo, hi]`` when the row has its interval, ``-`` when undefined."""
+    value = row[key]
+    if isinstance(value, float) and not math.isfinite(value):
+        return "-"
+    if fmt == "{:d}":
+        return fmt.format(int(value))
+    if isinstance(value, str):
+        return fmt.format(value)
+    if key + "_lo" in row:
+        return format_interval(value, row[key + "_lo"], row[key + "_hi"], fmt)
+    return fmt.format(value)
 
 
 def markdown_table(rows: Sequence[dict], columns: Sequence[tuple[str, str, str]] = COLUMNS) -> str:
-    """The rows as a Markdown table (``columns``: (key, title, format) each; ``-`` for an undefined figure)."""
+    """The rows as a Markdown table (``columns``: (key, title, format) each; ``-`` for an undefined figure; a figure
+    with an interval as ``value [lo, hi]``)."""
     lines = ["| " + " | ".join(title for _, title, _ in columns) + " |",
              "|" + "|".join("---" for _ in columns) + "|"]
     for row in rows:
-        cells = []
-        for key, _, fmt in columns:
-            value = row[key]
-            if isinstance(value, float) and not math.isfinite(value):
-                cells.append("-")
-            else:
-                cells.append(fmt.format(int(value) if fmt == "{:d}" else value))
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(format_cell(row, key, fmt) for key, _, fmt in columns) + " |")
     return "\n".join(lines)
 
 
-def write_outputs(out: Path, rows: Sequence[dict], metrics: dict, trajs: dict, plots: bool = True,
-                  header: str = "") -> dict[str, Path]:
-    """Write ``table.md``, ``table.csv``, ``episodes.csv`` and (optionally) the two plots into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    files = {"table_md": out / "table.md", "table_csv": out / "table.csv", "episodes_csv": out / "episodes.csv"}
-    text = (header + "\n\n" if header else "") + markdown_table(rows) + "\n\n" + _legend() + "\n"
-    files["table_md"].write_text(text)
-    with files["table_csv"].open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
-        writer.writeheader()
-        writer.writerows(rows)
-    with files["episodes_csv"].open("w", newline="") as fh:
-        fields = ["controller", "leader", *EpisodeMetrics.__dataclass_fields__]
+def write_csv(path: Path, rows: Sequence[dict]) -> Path:
+    """``rows`` as a CSV, the union of their keys as columns in first-seen order (a seed-set row has more)."""
+    fields = list(dict.fromkeys(k for row in rows for k in row))
+    with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields)
         writer.writeheader()
-        for (label, leader), items in metrics.items():
-            for m in items:
-                writer.writerow({"controller": label, "leader": leader, **asdict(m)})
+        writer.writerows(rows)
+    return path
+
+
+def write_outputs(out: Path, rows: Sequence[dict], metrics: dict, trajs: dict, plots: bool = True,
+                  header: str = "", log: Callable[[str], None] | None = print,
+                  intervals: IntervalSettings = DEFAULT_INTERVALS) -> dict[str, Path]:
+    """Write ``table.md``, ``table.csv``, ``episodes.csv`` and (optionally) the two plots into ``out``; without
+    matplotlib the plots are skipped with a warning (logged and written into ``table.md``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"table_md": out / "table.md", "table_csv": out / "table.csv", "episodes_csv": out / "episodes.csv"}
+    note = ""
     if plots:
-        files["trajectories_png"] = plot_trajectories(trajs, out / "trajectories.png")
-        files["formation_error_png"] = plot_formation_error(trajs, out / "formation_error.png")
+        try:
+            files["trajectories_png"] = plot_trajectories(trajs, out / "trajectories.png")
+            files["formation_error_png"] = plot_formation_error(trajs, out / "formation_error.png")
+        except ImportError as exc:
+            note = f"\n\nNo plots: matplotlib does not import ({exc}); pip install 'formation-env[render]'."
+            if log is not None:
+                log(f"WARNING: no plots written, matplotlib does not import ({exc})")
+    text = (header + "\n\n" if header else "") + markdown_table(rows) + "\n\n" + _legend(intervals) + note + "\n"
+    files["table_md"].write_text(text)
+    write_csv(files["table_csv"], rows)
+    write_csv(files["episodes_csv"], [{"controller": label, "leader": leader, **m.row()}
+                                      for (label, leader), items in metrics.items() for m in items])
     return files
 
 
-def _legend() -> str:
-    return (f"Reached: every follower's formation error below {FORMATION_THRESHOLD * 100:.0f} cm from some time on "
-            "until the end of the episode; time to formation: mean over the episodes that reach it. Final RMS: "
-            f"over the followers and the last {FINAL_FRACTION:.0%} of the episode, mean over episodes without a "
-            "crash. Effort: mean ||(u - u_hover) / u_scale||^2 per follower step. Compute: wall time per policy "
-            "call on this machine.")
+def rule_text() -> str:
+    """The held-formation rule, said in every table."""
+    return (f"Reached and held: every follower in the team within {FORMATION_THRESHOLD * 100:.0f} cm of its slot "
+            f"without a break for at least the last {HOLD_SECONDS:g} s of the episode, no crash; reached, lost: within "
+            "the band at some step, not held so; never reached: at no step. Time to formation: from when it "
+            "stays in the band to the end, mean over the held episodes.")
+
+
+def _legend(intervals: IntervalSettings = DEFAULT_INTERVALS) -> str:
+    return (rule_text() + f" Final RMS: over the followers and the last {FINAL_FRACTION:.0%} of the episode, mean "
+            "over episodes without a crash. Effort: mean ||(u - u_hover) / u_scale||^2 per follower step. Compute: "
+            "median over episodes of each episode's median wall time per policy call on this machine, first call "
+            "of each policy excluded (its cost in `first call`); p99 over the pooled steps; CPU: process time. "
+            + intervals.describe())
 
 
 def _pyplot():

@@ -103,8 +103,18 @@ def table(results: dict[str, tuple[Trajectory, float]]) -> str:
               help="Episode length in steps (default 800 = 40 s).")
 @click.option("--scenario", "scenarios", multiple=True, default=("paper-2", "paper-5"), show_default=True,
               callback=check_scenario)
-def paper_command(out: Path, seed: int, solver: str, max_cycles: int | None, scenarios: tuple[str, ...]) -> None:
+@click.option("--also-seeds", default="", show_default=False, metavar="LIST",
+              help="Also fly these seeds (e.g. 9001,9002,9003) and print how the headline figures (time to "
+                   "formation, final RMS error) vary over them and --seed (figures and timing table: --seed only).")
+def paper_command(out: Path, seed: int, solver: str, max_cycles: int | None, scenarios: tuple[str, ...],
+                  also_seeds: str) -> None:
     """Reproduce section 5: paper-2 and paper-5 with the NMPC policies; figures 2-6 and the timing table."""
+    try:
+        extra = [int(v) for v in also_seeds.split(",") if v.strip()]
+    except ValueError:
+        raise click.BadParameter(f"not a list of seeds: {also_seeds!r}", param_hint="--also-seeds") from None
+    if any(v < 0 for v in extra):
+        raise click.BadParameter(f"seeds must be >= 0: {also_seeds!r}", param_hint="--also-seeds")
     out.mkdir(parents=True, exist_ok=True)
     results = {s: run_scenario(s, seed, solver, max_cycles) for s in scenarios}
     written = [p for s, (traj, _) in results.items() for p in write_figures(s, traj, out)]
@@ -118,5 +128,25 @@ def paper_command(out: Path, seed: int, solver: str, max_cycles: int | None, sce
                    f"as in the paper: {verdict} (t = {ttf:.2f} s); max speed {traj.speed.max():.3f} m/s; "
                    f"closed-loop cost {traj.closed_loop_cost:.1f}"
                    + (f"; ended early: {traj.termination_reason}" if traj.termination_reason else ""))
+    if extra:
+        text = seed_spread({s: [results[s][0]] + [run_scenario(s, v, solver, max_cycles)[0] for v in extra]
+                            for s in scenarios}, [seed, *extra])
+        (out / "results_seeds.md").write_text(text + "\n")
+        click.echo(text)
+        written.append(out / "results_seeds.md")
     for path in [*written, out / "results.md"]:
         click.echo(f"wrote {path}")
+
+
+def seed_spread(trajectories: dict[str, list[Trajectory]], seeds: list[int]) -> str:
+    """How the headline figures vary over seeds: time to formation and final RMS error (last 10 s) per seed, with
+    their range (a handful of seeds: the range, not an interval)."""
+    lines = ["| scenario | " + " | ".join(f"seed {s}" for s in seeds) + " | range |", "|---" * (len(seeds) + 2) + "|"]
+    for scenario, trajs in trajectories.items():
+        ttf = [t.time_to_formation() for t in trajs]
+        rms = [100 * t.final_rms_error(10.0) for t in trajs]
+        lines.append(f"| {scenario} time to formation [s] | " + " | ".join(f"{v:.2f}" for v in ttf)
+                     + f" | {min(ttf):.2f}-{max(ttf):.2f} |")
+        lines.append(f"| {scenario} final RMS error [cm] | " + " | ".join(f"{v:.2f}" for v in rms)
+                     + f" | {min(rms):.2f}-{max(rms):.2f} |")
+    return "\n".join(lines)

@@ -15,6 +15,13 @@ Policy = Callable[[np.ndarray], np.ndarray]
 
 FORMATION_THRESHOLD = 0.05
 """A team is "in formation" when every follower's formation error ||chi_hat - chi|| is below this [m]."""
+HOLD_SECONDS = 5.0
+"""[s] An episode counts as "reached and held" only when the team is in formation without a break for at least
+this long at its end (``Trajectory.outcome``): a team that first crosses the band in the last seconds has not shown
+that it holds it."""
+OUTCOMES = ("held", "lost", "never")
+"""``Trajectory.outcome``: reached and held (in formation for the last ``HOLD_SECONDS`` or more), reached and lost
+(in formation at some step, not held to the end for that long), never reached."""
 
 
 @dataclass
@@ -32,7 +39,8 @@ class Trajectory:
         speed: ||v|| per agent (K + 1, M + 1) [m/s].
         connected: follower within the leader's radius (K + 1, M).
         rewards: per agent (K, M + 1).
-        compute_time: wall time of each agent's policy call (K, M + 1) [s].
+        compute_time: wall time of each agent's policy call (K, M + 1) [s] (a batched call: its time / E).
+        cpu_time: process CPU time of each agent's policy call (K, M + 1) [s] (all threads of the process).
         actions: (K, M + 1, 4) normalised actions.
         termination_reason: "" when the episode ran to its time limit.
         active: follower in the team (K + 1, M): False from the step in which it failed (env option
@@ -56,6 +64,7 @@ class Trajectory:
     termination_reason: str = ""
     stats: dict[str, list[dict]] = field(default_factory=dict)
     active: np.ndarray | None = None
+    cpu_time: np.ndarray | None = None
 
     def team(self) -> np.ndarray:
         """``active``, or all True when the recording has none (K + 1, M)."""
@@ -69,6 +78,17 @@ class Trajectory:
         outside = np.flatnonzero(~inside)
         first = 0 if outside.size == 0 else outside[-1] + 1
         return float(self.t[first])
+
+    def outcome(self, threshold: float = FORMATION_THRESHOLD, hold_seconds: float = HOLD_SECONDS) -> str:
+        """``"held"``: in formation (every follower in the team within ``threshold``) without a break for the last
+        ``hold_seconds`` or more (up to the last step); ``"lost"``: in formation at some step, but not so; ``"never"``:
+        at no step (``OUTCOMES``). An episode that ended early (a crash) is judged on the steps it flew."""
+        inside = ((self.formation_error < threshold) | ~self.team()).all(axis=1)
+        if not inside.any():
+            return "never"
+        ttf = self.time_to_formation(threshold)
+        held = np.isfinite(ttf) and self.t[-1] - ttf >= hold_seconds - 1e-9
+        return "held" if held else "lost"
 
     def final_rms_error(self, last_seconds: float = 10.0) -> float:
         """RMS formation error over followers and the last ``last_seconds`` of the episode [m]."""
@@ -108,7 +128,7 @@ def run_episode(
     beta_hat = chi_hat / np.linalg.norm(chi_hat, axis=1, keepdims=True)
     layouts = {a: base.observation_layout(a) for a in agents[1:]}
     rec: dict[str, list] = {k: [] for k in ("t", "pos", "form", "bear", "lead", "vel", "speed", "conn", "rew",
-                                             "ct", "act", "active")}
+                                             "ct", "cpu", "act", "active")}
     stats: dict[str, list[dict]] = {a: [] for a in agents}
     nan_info = {"formation_error": np.nan, "velocity_error": np.nan, "speed": np.nan, "connected": False}
     in_team = dict.fromkeys(agents, True)
@@ -138,20 +158,23 @@ def run_episode(
     reason = ""
     hover = np.zeros(4, dtype=np.float32)
     while base.agents:
-        actions, times = {}, []
+        actions, times, cpu = {}, [], []
         for agent in agents:
             if agent not in base.agents:  # failed: no policy call, no action
                 times.append(np.nan)
+                cpu.append(np.nan)
                 continue
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             actions[agent] = policies[agent](obs[agent])
             times.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
             last = getattr(policies[agent], "last_stats", None)
             if last:
                 stats[agent].append(dict(last))
         obs, rewards, terms, truncs, infos = env.step(actions)
         rec["rew"].append([rewards.get(a, 0.0) for a in agents])
         rec["ct"].append(times)
+        rec["cpu"].append(cpu)
         rec["act"].append([actions.get(a, hover) for a in agents])
         record(obs, infos)
         reason = termination_name(infos[agents[0]]["termination_reason"])
@@ -175,4 +198,5 @@ def run_episode(
         termination_reason=reason,
         stats=stats,
         active=np.array(rec["active"], dtype=bool),
+        cpu_time=np.array(rec["cpu"]).reshape(-1, len(agents)),
     )

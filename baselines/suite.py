@@ -23,11 +23,13 @@ RMS error annotated; needs matplotlib, skipped with a note without it).
 
 from __future__ import annotations
 
-import csv
+import hashlib
+import json
+import pickle
 import shlex
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,20 +37,23 @@ import numpy as np
 
 import formation_env
 from baselines import controllers as registry
+from baselines.aggregate import aggregate_rows, plot_profiles
+from baselines.cells import Cell, run_cells
 from baselines.evaluate import (
     FINAL_FRACTION,
     ControllerSpec,
     EpisodeMetrics,
     check_writable,
-    fly,
     leader_label,
-    make_policies,
     markdown_table,
     parse_controllers,
     parse_leaders,
+    rule_text,
     summarise,
+    write_csv,
 )
-from baselines.rollout import FORMATION_THRESHOLD
+from baselines.intervals import DEFAULT_INTERVALS, IntervalSettings, intervals_overlap
+from baselines.seeds import EVAL_SEED_BASE
 
 SUITES = ("robustness",)
 DEFAULT_CONTROLLERS = "nmpc,ppo,ppo-robust,pd"
@@ -183,6 +188,7 @@ class SuiteResult:
     files: dict[str, Path]
     seconds: float = 0.0
     interrupted: bool = False
+    aggregate: list[dict] = field(default_factory=list)
 
 
 def resolve_size(quick: bool, episodes: int | None, max_cycles: int | None) -> tuple[int, int | None]:
@@ -224,7 +230,7 @@ def run_suite(
     conditions: str | Sequence[str] | None = None,
     scenario: str = "paper-2",
     episodes: int | None = None,
-    seed: int = 0,
+    seed: int = EVAL_SEED_BASE,
     max_cycles: int | None = None,
     leaders: str | Sequence[str] | None = DEFAULT_LEADERS,
     quick: bool = False,
@@ -234,24 +240,36 @@ def run_suite(
     progress: bool = False,
     log: Callable[[str], None] | None = print,
     command: str | None = None,
+    workers: int = 1,
+    address: str | None = None,
+    resume: bool = False,
+    intervals: IntervalSettings = DEFAULT_INTERVALS,
 ) -> SuiteResult:
     """Fly every controller under every condition of ``suite`` on the same seeds; write ``suite.md``,
-    ``suite.csv``, ``suite_episodes.csv`` and ``suite_heatmap.png`` into ``out`` (unless ``out`` is None).
+    ``suite.csv``, ``suite_episodes.csv``, ``suite_aggregate.csv``, ``suite_heatmap.png`` and ``suite_profile.png``
+    into ``out`` (unless ``out`` is None).
 
     Args:
         suite: the suite name (``SUITES``).
-        controllers: follower controllers of the registry (``"nmpc,ppo:PATH,pd"`` or a list); None = the default
-            ``nmpc,ppo,ppo-robust,pd``, of which those that cannot be built here are skipped with a warning.
+        controllers: follower controllers of the registry (``"nmpc,ppo:PATH,pd"`` or a list; ``ppo:DIR/*`` a seed
+            set); None = the default ``nmpc,ppo,ppo-robust,pd``, of which those that cannot be built here are
+            skipped with a warning.
         conditions: condition names (``"nominal,wind"`` or a list); None = all of the suite.
         scenario: built-in scenario name.
         episodes: episodes per condition and controller (seeds ``seed .. seed + episodes - 1``); None: 20, or 2
             with ``quick``.
+        seed: the first evaluation seed (default ``baselines.seeds.EVAL_SEED_BASE``).
         max_cycles: episode length [steps]; None: the scenario's (800 = 40 s), or 300 with ``quick``.
         leaders: the leader(s) every controller flies with (default the NMPC).
         quick: the ``--quick`` size (see ``QUICK_EPISODES``, ``QUICK_MAX_CYCLES``); said in ``suite.md``.
         nmpc_kwargs: passed to ``baselines.nmpc.make_policies`` wherever the NMPC flies.
         progress: one tqdm bar over every step of every condition, controller and episode.
         command: the command line for the ``suite.md`` header (default: rebuilt from the arguments).
+        workers: processes the cells without a batched form are spread over (``baselines.cells``); ``address``: a
+            Ray cluster instead.
+        resume: keep the finished cells of an earlier run with the same settings in ``out/cells`` and fly only the
+            others (every finished cell is saved there as it completes, so an interrupted run can resume).
+        intervals: how the intervals are computed (``baselines.intervals``).
     """
     started = time.perf_counter()
     chosen = select_conditions(conditions, suite)
@@ -264,64 +282,136 @@ def run_suite(
             raise RuntimeError(f"leader {name!r} cannot be built here: {problem}")
     specs, skipped = _usable_controllers(specs, explicit, log)
     episodes, max_cycles = resolve_size(quick, episodes, max_cycles)
+    seeds = tuple(seed + i for i in range(episodes))
+    for spec in specs:
+        spec.check_training_seeds(seeds)
+    if resume and out is None:
+        raise ValueError("resume needs an output folder (out)")
     if out is not None:
         check_writable(Path(out))  # before flying a single episode
-    seeds = [seed + i for i in range(episodes)]
     runs = [(leader, spec) for i, leader in enumerate(leader_list) for spec in specs
             if i == 0 or not spec.entry.own_leader]
-    envs = {c.name: formation_env.parallel_env(scenario, max_cycles=max_cycles, **c.env_options) for c in chosen}
+    cells: list[Cell] = []
+    for condition in chosen:
+        for leader, spec in runs:
+            key = (condition.name, spec.label, leader_label(spec, leader))
+            while key in [c.key for c in cells]:  # the same controller named twice
+                key = (key[0], key[1] + "'", key[2])
+            cells.append(Cell(key, scenario, condition.env_options, spec.members(), leader, seeds, max_cycles,
+                              nmpc_kwargs))
+    store = CellStore(Path(out) / "cells", resume) if out is not None else None
+    finished: dict[int, list[EpisodeMetrics]] = {}
+    if store is not None:
+        for i, cell in enumerate(cells):
+            kept = store.load(cell, log)
+            if kept is not None:
+                finished[i] = kept
+        if finished and log is not None:
+            log(f"resume: {len(finished)} of {len(cells)} cells kept from {store.folder}")
+    pending = [i for i in range(len(cells)) if i not in finished]
     bar = None
     if progress:
         from tqdm import tqdm
 
-        total = sum(env.max_cycles for env in envs.values()) * len(runs) * episodes
+        total = sum(cells[i].steps() * len(cells[i].members) * episodes for i in pending)
         bar = tqdm(total=total, unit="step", desc=f"suite {suite}")
-    rows: list[dict] = []
-    all_metrics: dict[tuple[str, str, str], list[EpisodeMetrics]] = {}
+
+    def on_cell(index: int, metrics: list[EpisodeMetrics], _trajs: list) -> None:
+        cell = cells[pending[index]]
+        finished[pending[index]] = metrics
+        if store is not None:
+            store.save(cell, metrics)
+        if log is not None:
+            _log_row(log, {"condition": cell.key[0], "controller": cell.key[1], "leader": cell.key[2],
+                           **summarise(metrics, None)}, bar)
+
     interrupted = False
     try:
-        for condition in chosen:
-            env = envs[condition.name]
-            for leader, spec in runs:
-                policies = make_policies(env, spec, leader, nmpc_kwargs)
-                metrics = []
-                for s in seeds:
-                    _, (m,) = fly(env, policies, [s], progress=bar.update if bar is not None else None)
-                    metrics.append(m)
-                    if bar is not None:  # an episode that ended early: its remaining steps count as done
-                        bar.update(env.max_cycles - m.steps)
-                key = (condition.name, spec.label, leader_label(spec, leader))
-                while key in all_metrics:  # the same controller named twice
-                    key = (key[0], key[1] + "'", key[2])
-                all_metrics[key] = metrics
-                row = {"condition": key[0], "controller": key[1], "leader": key[2], **summarise(metrics)}
-                rows.append(row)
-                if log is not None:
-                    _log_row(log, row, bar)
-            env.close()
-    except KeyboardInterrupt:  # keep the rows that are complete, say that the table is partial
+        run_cells([cells[i] for i in pending], workers, address, on_cell=on_cell,
+                  progress=bar.update if bar is not None else None)
+    except KeyboardInterrupt:  # keep the cells that are complete, say that the table is partial
         interrupted = True
         if log is not None:
-            log(f"suite interrupted: {len(rows)} of {len(chosen) * len(runs)} rows complete")
+            log(f"suite interrupted: {len(finished)} of {len(cells)} rows complete" +
+                (f"; resume with --resume (the finished cells are in {store.folder})" if store is not None else ""))
     finally:
         if bar is not None:
             bar.close()
     seconds = time.perf_counter() - started
+    rows: list[dict] = []
+    all_metrics: dict[tuple[str, str, str], list[EpisodeMetrics]] = {}
+    for i, cell in enumerate(cells):
+        if i in finished:
+            all_metrics[cell.key] = finished[i]
+            rows.append({"condition": cell.key[0], "controller": cell.key[1], "leader": cell.key[2],
+                         **summarise(finished[i], intervals)})
+    aggregate = aggregate_rows(all_metrics, intervals) if rows else []
     files: dict[str, Path] = {}
     if out is not None and rows:
         header = suite_header(suite, chosen, specs, leader_list, scenario, episodes, seed, max_cycles, quick,
                               skipped, command or _command(suite, controllers, conditions, scenario, episodes, seed,
-                                                           max_cycles, leaders, quick, out), seconds)
+                                                           max_cycles, leaders, quick, out), seconds, workers,
+                              address, len(cells) - len(pending))
         if interrupted:
-            header += (f"\n\n**Interrupted**: {len(rows)} of {len(chosen) * len(runs)} rows (condition x controller) "
+            header += (f"\n\n**Interrupted**: {len(rows)} of {len(cells)} rows (condition x controller) "
                        "complete; the table below is partial.")
         try:
-            files = write_suite(Path(out), rows, all_metrics, header, plots=plots, log=log)
+            files = write_suite(Path(out), rows, all_metrics, header, plots=plots, log=log, aggregate=aggregate,
+                                intervals=intervals)
         except OSError as exc:  # keep the results: print the table, then say what failed
             if log is not None:
                 log(suite_table(rows))
             raise OSError(f"could not write the suite results to {out} ({exc}); the table is printed above") from exc
-    return SuiteResult(rows, all_metrics, skipped, files, seconds, interrupted)
+    return SuiteResult(rows, all_metrics, skipped, files, seconds, interrupted, aggregate)
+
+
+class CellStore:
+    """The finished cells of a suite run, one pickle each in ``folder`` (``out/cells``), for ``--resume``.
+
+    A cell's file holds its settings (``Cell`` without the label) and its ``EpisodeMetrics``; ``load`` returns them
+    only when the settings are the same as the cell asked for, and skips (with a warning) a file that does not
+    load. Without ``resume`` the folder is emptied first: a new run never mixes with an old one.
+    """
+
+    def __init__(self, folder: Path, resume: bool) -> None:
+        self.folder = folder
+        self.resume = resume
+        if folder.exists() and not resume:
+            for old in folder.glob("*.pkl"):
+                old.unlink()
+        folder.mkdir(parents=True, exist_ok=True)
+
+    @staticmethod
+    def settings(cell: Cell) -> dict[str, Any]:
+        """What a kept cell must share with the one asked for."""
+        return {"key": list(cell.key), "scenario": cell.scenario, "env_options": repr(sorted(cell.env_options.items())),
+                "members": [list(m) for m in cell.members], "leader": cell.leader, "seeds": list(cell.seeds),
+                "max_cycles": cell.max_cycles, "nmpc_kwargs": repr(cell.nmpc_kwargs)}
+
+    def path(self, cell: Cell) -> Path:
+        digest = hashlib.sha256(json.dumps(self.settings(cell), sort_keys=True).encode()).hexdigest()[:16]
+        name = "__".join(cell.key)
+        safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+        return self.folder / f"{safe}__{digest}.pkl"
+
+    def save(self, cell: Cell, metrics: list[EpisodeMetrics]) -> None:
+        from baselines.ppo.policy import write_atomic
+
+        write_atomic(self.path(cell), pickle.dumps({"settings": self.settings(cell), "metrics": metrics}))
+
+    def load(self, cell: Cell, log: Callable[[str], None] | None = None) -> list[EpisodeMetrics] | None:
+        path = self.path(cell)
+        if not self.resume or not path.exists():
+            return None
+        try:
+            data = pickle.loads(path.read_bytes())
+            ok = data["settings"] == self.settings(cell) and len(data["metrics"]) == len(cell.seeds) * len(
+                cell.members) and all(isinstance(m, EpisodeMetrics) for m in data["metrics"])
+        except Exception as exc:  # noqa: BLE001 - a corrupt file of any kind is flown again
+            ok, data = False, None
+            if log is not None:
+                log(f"WARNING: resume: cell file {path} does not load ({type(exc).__name__}: {exc}); flying it again")
+        return data["metrics"] if ok else None
 
 
 def _log_row(log: Callable[[str], None], row: dict, bar: Any) -> None:
@@ -362,15 +452,19 @@ def _format_options(options: dict[str, Any]) -> str:
 
 def suite_header(suite: str, conditions: Sequence[Condition], specs: Sequence[ControllerSpec],
                  leaders: Sequence[str], scenario: str, episodes: int, seed: int, max_cycles: int | None,
-                 quick: bool, skipped: dict[str, str], command: str, seconds: float) -> str:
-    """The ``suite.md`` header: command, size, seeds, controllers, skipped controllers and the condition table."""
+                 quick: bool, skipped: dict[str, str], command: str, seconds: float, workers: int = 1,
+                 address: str | None = None, kept: int = 0) -> str:
+    """The ``suite.md`` header: command, size, seeds, controllers, how it ran, skipped controllers and the condition
+    table."""
     steps = formation_env.parallel_env(scenario, max_cycles=max_cycles).max_cycles
     delta = formation_env.parallel_env(scenario).scenario.delta
     lines = [f"# Robustness suite `{suite}`", "", f"Command: `{command}`", ""]
+    where = f"on the Ray cluster {address!r}" if address is not None else f"{workers} worker process(es)"
     size = (f"Scenario `{scenario}`, {episodes} episodes per condition and controller (seeds "
             f"{seed}..{seed + episodes - 1}, the same in every condition), {steps} steps ({steps * delta:g} s) "
             f"per episode; leader(s): {', '.join(leaders)}; followers: {', '.join(s.label for s in specs)}. "
-            f"Wall time {seconds:.0f} s.")
+            f"Wall time {seconds:.0f} s, {where}" + (f", {kept} cells kept from an earlier run (--resume)" if kept
+                                                      else "") + ".")
     lines.append(size)
     if quick:
         lines += ["", f"**Quick size (`--quick`)**: {episodes} episodes of {steps} steps instead of "
@@ -390,14 +484,15 @@ SUITE_COLUMNS = [
     ("controller", "followers", "{}"),
     ("leader", "leader", "{}"),
     ("episodes", "episodes", "{:d}"),
-    ("reached_pct", "reached formation [%]", "{:.0f}"),
+    ("reached_pct", "reached and held [%]", "{:.0f}"),
+    ("lost_pct", "reached, lost [%]", "{:.0f}"),
+    ("crashed_pct", "crashed [%]", "{:.0f}"),
     ("time_to_formation_s", "time to formation [s]", "{:.2f}"),
     ("final_rms_cm", "final RMS error [cm]", "{:.2f}"),
-    ("crashes", "crashes", "{:d}"),
-    ("connected_pct", "connected [% steps]", "{:.1f}"),
     ("speed_violation_pct", "speed violations [% steps]", "{:.2f}"),
-    ("follower_compute_ms", "follower compute [ms/step]", "{:.4f}"),
-    ("leader_compute_ms", "leader compute [ms/step]", "{:.4f}"),
+    ("follower_compute_ms", "follower compute p50 [ms]", "{:.3f}"),
+    ("follower_compute_p99_ms", "follower p99 [ms]", "{:.3f}"),
+    ("leader_compute_ms", "leader compute p50 [ms]", "{:.3f}"),
 ]
 
 
@@ -406,91 +501,157 @@ def suite_table(rows: Sequence[dict]) -> str:
     return markdown_table(rows, SUITE_COLUMNS)
 
 
-def _legend() -> str:
-    return (f"Reached: every follower in the team within {FORMATION_THRESHOLD * 100:.0f} cm of its slot from some "
-            "time on until the end of the episode (share of episodes); time to formation: mean over the episodes "
-            f"that reach it. Final RMS: formation error over the followers and the last {FINAL_FRACTION:.0%} of the "
-            "episode, mean over the episodes without a crash. Crashes: episodes that ended before the time limit "
-            "(flip, collision, ground). Connected: share of steps with every follower inside the leader's sensing "
-            "radius. Speed violations: share of follower steps with ||v|| > v_max (eq. 3). Compute: wall time per "
-            "policy call on this machine (mean). `-`: no episode to average over. Definitions: "
-            "`baselines.evaluate`.")
+def _legend(intervals: IntervalSettings = DEFAULT_INTERVALS) -> str:
+    return (rule_text() + f" Final RMS: formation error over the followers and the last {FINAL_FRACTION:.0%} of the "
+            "episode, mean over the episodes without a crash. Crashed: episodes that ended before the time limit "
+            "(flip, collision, ground). Speed violations: share of follower steps with ||v|| > v_max (eq. 3). "
+            "Compute: median over the episodes of each episode's median wall time per policy call on this machine "
+            "(first call of each policy excluded); p99 over the pooled steps. `-`: no episode to average over. "
+            "Every column of `suite.csv` (connected share, never reached, effort, CPU time, first-call cost, "
+            "per-seed spread of a seed set) has its definition in `baselines.evaluate`. " + intervals.describe())
+
+
+def time_shares(metrics: dict[tuple[str, str, str], list[EpisodeMetrics]]) -> dict[str, dict[str, float]]:
+    """Share of the flying time (worker-seconds, ``EpisodeMetrics.wall_s``) per controller and per condition."""
+    total = sum(m.wall_s for items in metrics.values() for m in items if np.isfinite(m.wall_s)) or float("nan")
+    shares: dict[str, dict[str, float]] = {"controller": {}, "condition": {}}
+    for (condition, controller, _), items in metrics.items():
+        seconds = sum(m.wall_s for m in items if np.isfinite(m.wall_s))
+        shares["controller"][controller] = shares["controller"].get(controller, 0.0) + seconds / total
+        shares["condition"][condition] = shares["condition"].get(condition, 0.0) + seconds / total
+    return shares
+
+
+def _shares_text(metrics: dict[tuple[str, str, str], list[EpisodeMetrics]]) -> str:
+    shares = time_shares(metrics)
+    total = sum(m.wall_s for items in metrics.values() for m in items if np.isfinite(m.wall_s))
+    parts = []
+    for kind in ("controller", "condition"):
+        ranked = sorted(shares[kind].items(), key=lambda kv: -kv[1])
+        parts.append(f"per {kind}: " + ", ".join(f"{k} {v:.0%}" for k, v in ranked))
+    return (f"Flying time {total:.0f} worker-seconds (episodes as flown, in whichever process); share "
+            + "; ".join(parts) + ".")
 
 
 def write_suite(out: Path, rows: Sequence[dict], metrics: dict[tuple[str, str, str], list[EpisodeMetrics]],
-                header: str, plots: bool = True, log: Callable[[str], None] | None = print) -> dict[str, Path]:
-    """Write ``suite.md``, ``suite.csv``, ``suite_episodes.csv`` and (if ``plots`` and matplotlib imports) the heat
-    map into ``out``; a missing matplotlib is noted in ``suite.md`` and logged, not an error."""
+                header: str, plots: bool = True, log: Callable[[str], None] | None = print,
+                aggregate: Sequence[dict] = (), intervals: IntervalSettings = DEFAULT_INTERVALS) -> dict[str, Path]:
+    """Write ``suite.md``, ``suite.csv``, ``suite_episodes.csv``, ``suite_aggregate.csv`` and (if ``plots`` and
+    matplotlib imports) the heat map and the performance profiles into ``out``; a missing matplotlib is noted in
+    ``suite.md`` and logged, not an error."""
+    from baselines.aggregate import aggregate_markdown
+
     out.mkdir(parents=True, exist_ok=True)
     files = {"suite_md": out / "suite.md", "suite_csv": out / "suite.csv", "episodes_csv": out / "suite_episodes.csv"}
     note = ""
     if plots:
         try:
             files["heatmap_png"] = plot_heatmap(rows, out / "suite_heatmap.png")
+            if aggregate:
+                files["profile_png"] = plot_profiles(metrics, out / "suite_profile.png", intervals)
         except ImportError as exc:
-            note = f"\n\nNo heat map: matplotlib does not import ({exc})."
+            note = f"\n\nNo plots: matplotlib does not import ({exc})."
             if log is not None:
-                log(f"WARNING: no heat map written, matplotlib does not import ({exc})")
+                log(f"WARNING: no plots written, matplotlib does not import ({exc})")
     picture = "\n\n![heat map](suite_heatmap.png)" if "heatmap_png" in files else ""
-    files["suite_md"].write_text(header + "\n\n" + suite_table(rows) + "\n\n" + _legend() + picture + note + "\n")
-    with files["suite_csv"].open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
-        writer.writeheader()
-        writer.writerows(rows)
-    with files["episodes_csv"].open("w", newline="") as fh:
-        fields = ["condition", "controller", "leader", *EpisodeMetrics.__dataclass_fields__]
-        writer = csv.DictWriter(fh, fieldnames=fields)
-        writer.writeheader()
-        for (condition, label, leader), items in metrics.items():
-            for m in items:
-                writer.writerow({"condition": condition, "controller": label, "leader": leader, **asdict(m)})
+    text = header + "\n\n" + suite_table(rows) + "\n\n" + _legend(intervals) + picture + note
+    if aggregate:
+        files["aggregate_csv"] = write_csv(out / "suite_aggregate.csv",
+                                           [{**r, **intervals.columns()} for r in aggregate])
+        text += ("\n\n## Across the conditions\n\n" + aggregate_markdown(aggregate) + "\n\nScore: "
+                 "`baselines.aggregate.normalised_score` (1 = the paper NMPC's nominal final error 0.5 cm, 0 = 1 m "
+                 "or a crash, log-scaled between). IQM: interquartile mean of the episodes scores over every "
+                 "condition; intervals by the bootstrap stratified by condition (and training seed).")
+        if "profile_png" in files:
+            text += "\n\n![performance profiles](suite_profile.png)"
+    text += "\n\n" + _shares_text(metrics) + "\n"
+    files["suite_md"].write_text(text)
+    write_csv(files["suite_csv"], rows)
+    write_csv(files["episodes_csv"], [{"condition": c, "controller": label, "leader": leader, **m.row()}
+                                      for (c, label, leader), items in metrics.items() for m in items])
     return files
 
 
-def heatmap_grid(rows: Sequence[dict], leader: str
-                 ) -> tuple[list[str], list[str], np.ndarray, np.ndarray, np.ndarray]:
-    """``(controllers, conditions, reached % (n_ctrl, n_cond), final RMS cm, crashes)`` of one leader's rows (NaN:
-    no row)."""
+def heatmap_grid(rows: Sequence[dict], leader: str, key: str = "reached_pct"
+                 ) -> tuple[list[str], list[str], dict[str, np.ndarray]]:
+    """``(controllers, conditions, grids)`` of one leader's rows: ``grids[name]`` (n_ctrl, n_cond) for ``key`` and
+    its ``_lo`` / ``_hi``, ``final_rms_cm`` (with ``_lo`` / ``_hi``), ``crashes`` and ``episodes`` (NaN: no row)."""
     picked = [r for r in rows if r["leader"] == leader]
     ctrls = list(dict.fromkeys(r["controller"] for r in picked))
     conds = list(dict.fromkeys(r["condition"] for r in picked))
-    reached = np.full((len(ctrls), len(conds)), np.nan)
-    rms, crashes = np.full_like(reached, np.nan), np.full_like(reached, np.nan)
+    names = [key, key + "_lo", key + "_hi", "final_rms_cm", "final_rms_cm_lo", "final_rms_cm_hi", "crashes",
+             "episodes"]
+    grids = {n: np.full((len(ctrls), len(conds)), np.nan) for n in names}
     for r in picked:
         i, j = ctrls.index(r["controller"]), conds.index(r["condition"])
-        reached[i, j], rms[i, j], crashes[i, j] = r["reached_pct"], r["final_rms_cm"], r["crashes"]
-    return ctrls, conds, reached, rms, crashes
+        for n in names:
+            grids[n][i, j] = r.get(n, np.nan)
+    return ctrls, conds, grids
+
+
+def best_overlap(lo: np.ndarray, hi: np.ndarray, estimate: np.ndarray, higher_is_better: bool) -> np.ndarray:
+    """Per column (condition): True where a controller's interval overlaps the best controller's (its difference
+    from the best is not resolved at this sample size)."""
+    out = np.zeros(estimate.shape, dtype=bool)
+    for j in range(estimate.shape[1]):
+        column = estimate[:, j]
+        if not np.isfinite(column).any():
+            continue
+        best = int(np.nanargmax(column) if higher_is_better else np.nanargmin(column))
+        for i in range(estimate.shape[0]):
+            out[i, j] = np.isfinite(column[i]) and intervals_overlap((lo[i, j], hi[i, j]), (lo[best, j], hi[best, j]))
+    return out
 
 
 def plot_heatmap(rows: Sequence[dict], path: Path) -> Path:
-    """Controllers x conditions, one panel per leader: colour = episodes reaching the formation [%], text = that
-    share, the final RMS error [cm] (``-`` when every episode crashed) and the crashed episodes, if any."""
+    """Controllers x conditions, per leader two panels: the episodes reached and held [%] and the final RMS error
+    [cm] (log colour), each cell with its 95 % interval and the number of episodes; a cell whose interval overlaps
+    the best controller's of that condition is framed (not resolved from the best); text colour follows the cell's
+    brightness so it stays readable."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
     leaders = list(dict.fromkeys(r["leader"] for r in rows))
     grids = [heatmap_grid(rows, leader) for leader in leaders]
-    width = max(6.0, 1.1 * max(len(g[1]) for g in grids) + 2.5)
-    fig, axes = plt.subplots(len(leaders), 1, figsize=(width, sum(0.7 * len(g[0]) + 1.6 for g in grids)),
-                             squeeze=False)
-    image = None
-    for ax, leader, (ctrls, conds, reached, rms, crashes) in zip(axes[:, 0], leaders, grids):
-        image = ax.imshow(np.ma.masked_invalid(reached), cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
-        for i in range(len(ctrls)):
-            for j in range(len(conds)):
-                if np.isnan(reached[i, j]):
-                    continue
-                text = f"{reached[i, j]:.0f} %\n" + (f"{rms[i, j]:.2f} cm" if np.isfinite(rms[i, j]) else "-")
-                if crashes[i, j] > 0:
-                    text += f"\n{crashes[i, j]:.0f} crashed"
-                ax.text(j, i, text, ha="center", va="center", fontsize=7.5)
-        ax.set_xticks(range(len(conds)), conds, rotation=35, ha="right")
-        ax.set_yticks(range(len(ctrls)), ctrls)
-        ax.set_title(f"Episodes reaching the formation (colour; text: %, final RMS error, crashes); leader: {leader}",
-                     fontsize=9)
-    fig.colorbar(image, ax=axes[:, 0].tolist(), label="reached formation [% episodes]", shrink=0.8)
+    width = max(7.0, 1.25 * max(len(g[1]) for g in grids) + 2.5)
+    heights = [h for g in grids for h in (0.75 * len(g[0]) + 1.4,) * 2]
+    fig, axes = plt.subplots(len(heights), 1, figsize=(width, sum(heights)), squeeze=False,
+                             gridspec_kw={"height_ratios": heights})
+    for k, (leader, (ctrls, conds, g)) in enumerate(zip(leaders, grids)):
+        panels = [("reached_pct", "RdYlGn", plt.Normalize(0, 100), True, "{:.0f} %", "reached and held [% episodes]"),
+                  ("final_rms_cm", "RdYlGn_r", LogNorm(0.2, 200), False, "{:.2g} cm", "final RMS error [cm]")]
+        for p, (name, cmap, norm, higher, fmt, label) in enumerate(panels):
+            ax = axes[2 * k + p, 0]
+            values = np.where(np.isfinite(g[name]), g[name], np.nan)
+            shown = np.clip(values, 0.2, 200) if name == "final_rms_cm" else values
+            image = ax.imshow(np.ma.masked_invalid(shown), cmap=cmap, norm=norm, aspect="auto")
+            resolved = ~best_overlap(g[name + "_lo"], g[name + "_hi"], values, higher)
+            colours = plt.get_cmap(cmap)(norm(np.nan_to_num(shown, nan=norm.vmin if name != "final_rms_cm" else 200)))
+            for i in range(len(ctrls)):
+                for j in range(len(conds)):
+                    n = g["episodes"][i, j]
+                    if np.isnan(n):
+                        continue
+                    if np.isfinite(values[i, j]):
+                        text = fmt.format(values[i, j]) + f"\n[{fmt.format(g[name + '_lo'][i, j])}, " \
+                            f"{fmt.format(g[name + '_hi'][i, j])}]".replace(" %", "").replace(" cm", "")
+                    else:
+                        text = "-"
+                    text += f"\nn={n:.0f}" + (f", {g['crashes'][i, j]:.0f} crashed" if g["crashes"][i, j] else "")
+                    r, gg, b, _ = colours[i, j]
+                    dark = np.isfinite(values[i, j]) and 0.299 * r + 0.587 * gg + 0.114 * b < 0.5  # "-": white cell
+                    ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color="white" if dark else "black")
+                    if not resolved[i, j] and np.isfinite(values[i, j]):
+                        ax.add_patch(plt.Rectangle((j - 0.48, i - 0.48), 0.96, 0.96, fill=False, lw=1.6, ec="black"))
+            ax.set_xticks(range(len(conds)), conds, rotation=35, ha="right", fontsize=8)
+            ax.set_yticks(range(len(ctrls)), ctrls, fontsize=8)
+            ax.set_title(f"{label}, leader {leader}: value [95 % interval], n episodes; framed = interval overlaps the "
+                         "best controller's (not resolved)", fontsize=8)
+            fig.colorbar(image, ax=ax, label=label, shrink=0.9)
+    fig.tight_layout()
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path

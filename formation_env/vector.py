@@ -124,6 +124,9 @@ class FormationVectorEnv:
         self._clipped = np.zeros((self.num_envs, m + 1), dtype=np.bool_)  # copy=False: the one flags buffer
         self._views: tuple[dict, dict, dict] | None = None  # copy=False: obs, rewards, infos views, built once
         self.closed = False
+        self.final_true_states: np.ndarray | None = None
+        """The true states (E, M + 1, 13) of the formations that ended in the last step with an end, in their rows
+        (other rows zero), taken before their autoreset: for evaluation (privileged, like ``true_states``)."""
 
     # ------------------------------------------------------------------ helpers
 
@@ -190,6 +193,7 @@ class FormationVectorEnv:
             ended = np.flatnonzero(done)
             final_obs = {key: _rows_of(value, ended) for key, value in obs.items()}
             final_info = {key: _rows_of(value, ended) for key, value in infos.items()}
+            self.final_true_states = _rows_of(world.states, ended)  # before the autoreset (evaluation only)
             world.reset_formations(ended, fresh_outputs=False)  # writes the new episodes' rows into obs, infos
             clipped[ended] = False
             infos.update(final_obs=final_obs, final_info=final_info, _final_obs=done, _final_info=done.copy())

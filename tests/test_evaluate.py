@@ -119,9 +119,11 @@ def test_unwritable_out_fails_before_flying_with_a_clear_error(tmp_path, monkeyp
 
     blocker = tmp_path / "a_file"
     blocker.write_text("")
+    from baselines import cells
+
     flown = []
-    real = ev.run_episode
-    monkeypatch.setattr(ev, "run_episode", lambda *a, **k: flown.append(1) or real(*a, **k))
+    real = cells.fly_task
+    monkeypatch.setattr(cells, "fly_task", lambda *a, **k: flown.append(1) or real(*a, **k))
     with pytest.raises(OSError, match="output folder .* is not writable"):
         ev.evaluate("pd", episodes=2, max_cycles=5, leaders="pd", out=blocker / "results", log=None)
     assert flown == []  # not a single episode flown
@@ -155,3 +157,58 @@ def test_peak_follower_speed_is_measured(tmp_path):
             assert t.speed[k, 1:].max() == m.peak_speed
     md = (tmp_path / "table.md").read_text()
     assert "peak follower speed [m/s]" in md and f"{res.rows[0]['peak_speed']:.3f}" in md
+
+
+def test_evaluate_without_matplotlib_writes_the_tables_and_warns(tmp_path, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_matplotlib(name, *args, **kwargs):
+        if name == "matplotlib" or name.startswith("matplotlib."):
+            raise ModuleNotFoundError("No module named 'matplotlib'", name="matplotlib")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    lines = []
+    res = ev.evaluate("pd", episodes=1, max_cycles=20, leaders="pd", out=tmp_path, log=lines.append)
+    assert set(res.files) == {"table_md", "table_csv", "episodes_csv"}
+    assert any("WARNING: no plots written, matplotlib does not import" in line for line in lines)
+    assert "No plots: matplotlib does not import" in (tmp_path / "table.md").read_text()
+
+
+def test_tables_carry_intervals_the_rule_and_the_interval_settings(tmp_path):
+    res = ev.evaluate("pd,hover", episodes=3, max_cycles=140, leaders="pd", out=tmp_path, plots=False, log=None)
+    row = res.rows[0]
+    for name in ev.INTERVAL_FIGURES:
+        assert name + "_lo" in row and name + "_hi" in row, name
+    assert row["reached_pct_lo"] <= row["reached_pct"] <= row["reached_pct_hi"]
+    assert row["final_rms_cm_lo"] <= row["final_rms_cm"] <= row["final_rms_cm_hi"]
+    assert row["ci_resamples"] == 5000 and row["ci_rates"] == "wilson"
+    md = (tmp_path / "table.md").read_text()
+    assert f"{row['final_rms_cm']:.2f} [{row['final_rms_cm_lo']:.2f}, {row['final_rms_cm_hi']:.2f}]" in md
+    assert "for at least the last 5 s" in md and "5000 resamples" in md
+    with (tmp_path / "table.csv").open() as fh:
+        header = next(csv.reader(fh))
+    assert header.index("reached_pct_lo") == header.index("reached_pct") + 1
+    # the same inputs give the same intervals
+    again = ev.evaluate("pd,hover", episodes=3, max_cycles=140, leaders="pd", out=None, plots=False, log=None)
+    assert again.rows[0]["final_rms_cm_lo"] == row["final_rms_cm_lo"]
+
+
+def test_a_late_crossing_is_reached_and_lost_not_reached():
+    from baselines.rollout import Trajectory
+
+    t = np.arange(0, 20.05, 0.05)
+    error = np.full((len(t), 2), 0.2)
+    error[t >= 19.0] = 0.01  # first inside the band 1 s before the end
+    traj = Trajectory(agents=["leader", "follower_1", "follower_2"], t=t, positions=np.zeros((len(t), 3, 3)),
+                      slots=np.zeros((len(t), 2, 3)), formation_error=error, bearing_error=error,
+                      leader_error=error[:, 0], velocity_error=np.zeros((len(t), 3)), speed=np.zeros((len(t), 3)),
+                      connected=np.ones((len(t), 2), bool), rewards=np.zeros((len(t) - 1, 3)),
+                      compute_time=np.zeros((len(t) - 1, 3)), actions=np.zeros((len(t) - 1, 3, 4), np.float32))
+    assert traj.time_to_formation() == pytest.approx(19.0) and traj.outcome() == "lost"
+    error[t >= 14.0] = 0.01
+    assert traj.outcome() == "held"  # 6 s in the band at the end
+    error[:] = 0.2
+    assert traj.outcome() == "never"

@@ -176,14 +176,26 @@ def test_cli_suite_entry(tmp_path):
 
 def test_heatmap_grid_places_every_row():
     rows = [{"condition": c, "controller": k, "leader": "nmpc", "reached_pct": float(i), "final_rms_cm": i / 10,
-             "crashes": 3 - i} for i, (c, k) in enumerate([("a", "x"), ("b", "x"), ("a", "y")])]
+             "crashes": 3 - i, "episodes": 4} for i, (c, k) in enumerate([("a", "x"), ("b", "x"), ("a", "y")])]
     rows.append({**rows[0], "leader": "pd", "reached_pct": 50.0})
-    ctrls, conds, reached, rms, crashes = su.heatmap_grid(rows, "nmpc")
+    ctrls, conds, grids = su.heatmap_grid(rows, "nmpc")
     assert ctrls == ["x", "y"] and conds == ["a", "b"]
-    np.testing.assert_array_equal(reached, [[0.0, 1.0], [2.0, np.nan]])
-    np.testing.assert_array_equal(rms, [[0.0, 0.1], [0.2, np.nan]])
-    np.testing.assert_array_equal(crashes, [[3, 2], [1, np.nan]])
-    assert su.heatmap_grid(rows, "pd")[2].tolist() == [[50.0]]
+    np.testing.assert_array_equal(grids["reached_pct"], [[0.0, 1.0], [2.0, np.nan]])
+    np.testing.assert_array_equal(grids["final_rms_cm"], [[0.0, 0.1], [0.2, np.nan]])
+    np.testing.assert_array_equal(grids["crashes"], [[3, 2], [1, np.nan]])
+    np.testing.assert_array_equal(grids["episodes"], [[4, 4], [4, np.nan]])
+    assert np.isnan(grids["reached_pct_lo"]).all()  # rows without intervals
+    assert su.heatmap_grid(rows, "pd")[2]["reached_pct"].tolist() == [[50.0]]
+
+
+def test_best_overlap_marks_the_cells_not_resolved_from_the_best():
+    estimate = np.array([[90.0, 10.0], [50.0, 12.0], [85.0, 50.0]])
+    lo, hi = estimate - 5, estimate + 5
+    marked = su.best_overlap(lo, hi, estimate, higher_is_better=True)
+    # column 0: best 90 [85, 95]; 85 [80, 90] overlaps, 50 does not; column 1: best 50, nobody overlaps
+    np.testing.assert_array_equal(marked, [[True, False], [False, False], [True, True]])
+    marked_low = su.best_overlap(lo, hi, estimate, higher_is_better=False)  # an error: lower is better
+    np.testing.assert_array_equal(marked_low[:, 1], [True, True, False])
 
 
 def test_readme_condition_table_matches_the_code():
@@ -214,15 +226,17 @@ def test_a_failed_follower_is_out_of_the_team_in_the_suite_figures():
 
 
 def test_an_interrupt_keeps_the_complete_rows_and_says_the_table_is_partial(tmp_path, monkeypatch):
-    real, calls = su.fly, []
+    from baselines import cells
+
+    real, calls = cells.fly_task, []
 
     def fly_then_interrupt(*args, **kwargs):
         calls.append(1)
-        if len(calls) == 3:  # the third row's episode
+        if len(calls) == 3:  # the third row's episodes
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(su, "fly", fly_then_interrupt)
+    monkeypatch.setattr(cells, "fly_task", fly_then_interrupt)
     out = tmp_path / "partial"
     res = CliRunner().invoke(cli_main, ["evaluate", "--suite", "robustness", "--conditions", "nominal,loss",
                                         "--controllers", "pd,hover", "--leaders", "pd", "--episodes", "1",
@@ -232,7 +246,7 @@ def test_an_interrupt_keeps_the_complete_rows_and_says_the_table_is_partial(tmp_
                                                                                       ("nominal", "hover")]
     assert "**Interrupted**: 2 of 4 rows" in (out / "suite.md").read_text()
     calls.clear()
-    monkeypatch.setattr(su, "fly", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    monkeypatch.setattr(cells, "fly_task", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     res = su.run_suite(controllers="pd", conditions="nominal", episodes=1, max_cycles=5, leaders="pd",
                        out=tmp_path / "none", log=None)
     assert res.interrupted and res.rows == [] and res.files == {} and not (tmp_path / "none" / "suite.md").exists()

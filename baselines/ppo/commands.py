@@ -52,18 +52,31 @@ _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not 
 @click.option("--recipe", type=click.Choice(["nominal", "robust"]), default="nominal", show_default=True,
               help="Training conditions: nominal, or robust (airframe spread, wind gusts, random starts, broadcast "
                    "loss, ground: baselines.ppo.train.ROBUST_ENV_OPTIONS).")
+@click.option("--seeds", default=None, metavar="LIST",
+              help="Train one policy per seed (e.g. 0,1,2,3,4 or 0-4), each in --out/seed-S, one process each, "
+                   "--workers at a time; then --out/seeds.json (a seed set for evaluate: ppo:OUT), a summary and "
+                   "learning curves over seeds (baselines.ppo.seeds). Not with --seed.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="--seeds: trainings at once (default: the number of cores).")
 def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_workers, features, normalize_obs,
                   bc_samples, log_std_init, learning_rate, lr_final_fraction, target_kl, crash_penalty, max_cycles,
-                  checkpoint_every, eval_every, eval_episodes, progress, recipe):
-    """Train a parameter-shared PPO follower policy (TensorBoard logs, checkpoints, --resume)."""
+                  checkpoint_every, eval_every, eval_episodes, progress, recipe, seeds, workers):
+    """Train a parameter-shared PPO follower policy (TensorBoard logs, checkpoints, --resume); with --seeds, one
+    per training seed."""
     from baselines.ppo.train import RECIPES, train
+
+    ctx = click.get_current_context()
+    if seeds is not None:
+        _train_seeds(ctx, seeds, out, workers)
+        return
+    if workers is not None:
+        raise click.UsageError("--workers can only be used with --seeds")
 
     options = dict(scenario=scenario, timesteps=timesteps, seed=seed, leader=leader, n_envs=n_envs,
                    n_workers=n_workers, features=features, normalize_obs=normalize_obs, bc_samples=bc_samples,
                    log_std_init=log_std_init, learning_rate=learning_rate, lr_final_fraction=lr_final_fraction,
                    target_kl=target_kl or None, crash_penalty=crash_penalty, max_cycles=max_cycles,
                    checkpoint_every=checkpoint_every, eval_every=eval_every, eval_episodes=eval_episodes)
-    ctx = click.get_current_context()
     for name, value in RECIPES[recipe].items():  # the recipe's values, unless given on the command line
         if name not in options or ctx.get_parameter_source(name) is not ParameterSource.COMMANDLINE:
             options[name] = value
@@ -76,3 +89,38 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
     except KeyboardInterrupt:
         sys.exit(130)
     click.echo(f"policy: {path}")
+
+
+_NOT_PASSED_ON = ("seeds", "workers", "seed", "out", "progress")
+
+
+def _train_seeds(ctx: click.Context, seeds_text: str, out: str, workers: int | None) -> None:
+    """``--seeds``: one ``formation-env train`` process per seed with the other options as given."""
+    from baselines.cells import default_workers
+    from baselines.ppo.seeds import parse_seeds, train_seeds
+
+    if ctx.get_parameter_source("seed") is ParameterSource.COMMANDLINE:
+        raise click.UsageError("--seed and --seeds exclude each other")
+    try:
+        seeds = parse_seeds(seeds_text)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--seeds") from exc
+    args: list[str] = []
+    for param in ctx.command.params:
+        if param.name in _NOT_PASSED_ON or ctx.get_parameter_source(param.name) is not ParameterSource.COMMANDLINE:
+            continue
+        value = ctx.params[param.name]
+        if isinstance(param, click.Option) and param.is_flag:
+            flag = param.opts[0] if value else (param.secondary_opts or [None])[0]
+            if flag:
+                args.append(flag)
+        else:
+            args += [param.opts[0], str(value)]
+    try:
+        codes = train_seeds(seeds, out, args, workers or default_workers(), log=click.echo)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    failed = [s for s, code in codes.items() if code != 0]
+    click.echo(f"seed set: {out}/seeds.json ({len(codes) - len(failed)} of {len(codes)} runs finished)")
+    if failed:
+        raise click.ClickException(f"the training of seed(s) {failed} failed; see their train.log")

@@ -168,6 +168,18 @@ class PPOFollowerPolicy:
         self.last_stats = {"solve_time": time.perf_counter() - start}
         return action
 
+    def batch(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (n, 4) for follower observations (n, D): one actor call for all rows, the same action per row
+        as ``__call__`` (the policy is stateless; ``tests/test_batched_eval.py`` checks the rows bit for bit)."""
+        obs = np.asarray(obs)
+        if obs.ndim != 2:
+            raise ValueError(f"PPOFollowerPolicy.batch: observations must have shape (n, D), got {obs.shape}")
+        x = self.features(obs).astype(np.float64)
+        if self._norm is not None:
+            mean, std, clip = self._norm
+            x = np.clip((x - mean) / std, -clip, clip)
+        return np.clip(self.actor(x), -1.0, 1.0).astype(np.float32)
+
 
 def load_policy(path: str | Path | None = None) -> tuple[Any, dict]:
     """``(PPO model, meta)`` of a saved policy (``None`` = the shipped one)."""

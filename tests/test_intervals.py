@@ -1,0 +1,99 @@
+"""``baselines.intervals`` against known cases, and ``baselines.aggregate``'s score and aggregates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from baselines import aggregate as ag
+from baselines import intervals as iv
+from baselines.evaluate import EpisodeMetrics
+
+
+def test_wilson_interval_by_hand():
+    # Wilson score interval, z = 1.959964: (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)
+    k, n, z = 8, 10, 1.959963984540054
+    p = k / n
+    centre, half = p + z * z / (2 * n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    lo, hi = (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+    est, got_lo, got_hi = iv.wilson(k, n)
+    assert est == 0.8 and got_lo == pytest.approx(lo, abs=1e-12) and got_hi == pytest.approx(hi, abs=1e-12)
+    assert iv.wilson(0, 6)[1] == 0.0 and iv.wilson(6, 6)[2] == 1.0  # the interval stays inside [0, 1]
+    assert iv.wilson(1, 6)[1:] == pytest.approx((0.0301, 0.5635), abs=1e-4)  # one episode of six (by the formula above)
+    with pytest.raises(ValueError, match="successes"):
+        iv.wilson(7, 6)
+
+
+def test_bootstrap_of_a_fixed_sample_is_scipys_percentile_interval_and_reproducible():
+    from scipy.stats import bootstrap
+
+    x = np.array([0.41, 0.52, 0.47, 0.55, 0.44, 0.61, 0.39, 0.50, 0.48, 0.45])
+    est, lo, hi = iv.stratified_bootstrap([x])
+    ref = bootstrap((x,), np.mean, n_resamples=5000, method="percentile", confidence_level=0.95,
+                    random_state=np.random.default_rng(0)).confidence_interval
+    assert est == pytest.approx(x.mean()) and (lo, hi) == pytest.approx((ref.low, ref.high), abs=1e-12)
+    assert iv.stratified_bootstrap([x]) == (est, lo, hi)  # the same inputs, the same interval
+    # the percentile interval of the mean of n = 10 lies near mean -+ 1.96 s / sqrt(n) (normal approximation)
+    half = 1.96 * x.std(ddof=0) / math.sqrt(len(x))
+    assert lo == pytest.approx(x.mean() - half, abs=0.01) and hi == pytest.approx(x.mean() + half, abs=0.01)
+    other = iv.stratified_bootstrap([x], settings=iv.IntervalSettings(seed=1))
+    assert other[1:] != (lo, hi)  # the seed is used
+
+
+def test_stratified_bootstrap_resamples_within_strata():
+    # two strata with very different means: resampling within them keeps each one's share, so the pooled mean
+    # varies far less than if the pooled sample were resampled as one
+    a, b = np.zeros(10), np.full(10, 10.0)
+    a[0], b[0] = 1.0, 11.0
+    _, lo, hi = iv.stratified_bootstrap([a, b])
+    _, lo1, hi1 = iv.stratified_bootstrap([np.concatenate([a, b])])
+    assert hi - lo < 0.5 * (hi1 - lo1)
+    assert iv.stratified_bootstrap([[1.0], [2.0, 3.0]])[0] == 2.0  # a one-sample stratum enters every resample
+
+
+def test_degenerate_and_empty_samples():
+    assert iv.stratified_bootstrap([[2.0, 2.0, 2.0]]) == (2.0, 2.0, 2.0)
+    assert all(math.isnan(v) for v in iv.stratified_bootstrap([[np.nan]]))
+    assert iv.rate_interval([[True, True, False]])[0] == pytest.approx(2 / 3)
+    assert iv.format_interval(0.48, 0.41, 0.55, unit="cm") == "0.48 cm [0.41, 0.55]"
+    assert iv.format_interval(math.nan, 0, 1) == "-"
+    with pytest.raises(ValueError, match="n_resamples"):
+        iv.IntervalSettings(n_resamples=10)
+
+
+def _metric(final_rms: float, crashed: bool = False, seed: str = "") -> EpisodeMetrics:
+    nan = float("nan")
+    return EpisodeMetrics(seed=0, steps=10, crashed=crashed, termination_reason="", reached=not crashed,
+                          outcome="held", time_to_formation=nan, final_rms=final_rms, mean_error=nan, connected=1.0,
+                          speed_violations=0.0, peak_speed=0.0, peak_speed_time=0.0, effort=0.0,
+                          follower_compute_ms=0.0, leader_compute_ms=0.0, train_seed=seed)
+
+
+def test_normalised_score_is_one_at_the_nmpc_error_zero_at_hover_and_for_crashes():
+    assert ag.normalised_score(_metric(ag.E_NMPC_CM / 100)) == pytest.approx(1.0)
+    assert ag.normalised_score(_metric(ag.E_HOVER_CM / 100)) == pytest.approx(0.0)
+    assert ag.normalised_score(_metric(5.0)) == 0.0  # worse than hover: clipped at 0
+    assert ag.normalised_score(_metric(0.001, crashed=True)) == 0.0
+    assert ag.normalised_score(_metric(0.0025)) > 1.0  # closer than the NMPC's nominal error
+
+
+def test_probability_of_improvement_and_iqm():
+    good = {"c1": [_metric(0.005)] * 5, "c2": [_metric(0.006)] * 5}
+    bad = {"c1": [_metric(0.05)] * 5, "c2": [_metric(0.5)] * 5}
+    assert ag.probability_of_improvement(good, bad)[0] == 1.0
+    assert ag.probability_of_improvement(bad, good)[0] == 0.0
+    assert ag.probability_of_improvement(good, good)[0] == 0.5  # ties count half
+    mixed = {"c1": [_metric(0.005), _metric(0.05), _metric(0.005), _metric(0.05)]}
+    p, lo, hi = ag.probability_of_improvement(mixed, {"c1": [_metric(0.01)] * 4})
+    assert p == 0.5 and lo < 0.5 < hi  # not resolved
+    assert ag.iqm(np.array([0.0, 1.0, 2.0, 3.0, 100.0, -100.0, 1.5, 2.5])) == pytest.approx(1.75)
+    rows = ag.aggregate_rows({("c1", "a", "nmpc"): good["c1"], ("c2", "a", "nmpc"): good["c2"],
+                              ("c1", "b", "nmpc"): bad["c1"], ("c2", "b", "nmpc"): bad["c2"]})
+    a, b = rows
+    assert a["controller"] == "a" and a["p_better_than_b"] == 1.0 and b["p_better_than_a"] == 0.0
+    assert a["iqm_score_lo"] <= a["iqm_score"] <= a["iqm_score_hi"] and a["iqm_score"] > b["iqm_score"]
+    share, lo, hi = ag.profile([[0.2, 0.4, 0.9, 1.1]], np.array([0.0, 0.5, 1.0, 2.0]))
+    np.testing.assert_array_equal(share, [1.0, 0.5, 0.25, 0.0])
+    assert np.all(lo <= share) and np.all(share <= hi)
