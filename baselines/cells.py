@@ -8,7 +8,8 @@ every cell and returns each one's ``EpisodeMetrics`` (and, on request, its traje
   PPO) flies all its episodes in one ``vector_env`` with one batched policy call per agent and step
   (``baselines.batched.run_batched``), bit for bit the episodes ``run_episode`` flies one by one;
 * **one by one**: the others (the NMPC) fly ``run_episode`` per seed, in chunks of seeds spread over ``workers``
-  processes (default: the number of cores). A worker keeps the policies it built for a cell and resets them before
+  processes (forked where the platform can, so that controllers registered at run time exist in the workers too;
+  spawned elsewhere). A worker keeps the policies it built for a cell and resets them before
   every episode, as one process flying the cell alone does, so **the results do not depend on the number of
   workers** (``tests/test_cells.py``). Only the compute columns, wall times on a shared machine, do;
 * **Ray**: with ``address`` (``"auto"``, ``"local"`` or ``"ray://host:10001"``) the same tasks run on a Ray cluster
@@ -179,14 +180,16 @@ def _results(tasks: Sequence[Task], workers: int, address: str | None) -> Iterat
         finally:
             pool.terminate()
         return
-    if workers <= 1:
+    if workers <= 1 or all(t.spec.batched() for t in tasks):  # batched cells are cheap: no pool for them alone
         for task in tasks:
             yield fly_task(task)
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+    # fork where there is one (Linux): the workers inherit the registry, controllers registered at run time included
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
                                    initializer=_ignore_sigint)
     try:
         futures = [executor.submit(fly_task, t) for t in tasks]

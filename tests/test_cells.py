@@ -137,3 +137,18 @@ def test_the_evaluation_refuses_a_policy_scored_on_its_training_seeds(tmp_path):
         su.run_suite(controllers="ppo", conditions="nominal", episodes=2, seed=0, out=None, leaders="pd", log=None)
     assert np.isfinite(evaluate("ppo", episodes=1, max_cycles=20, out=None, leaders="pd", log=None
                                 ).rows[0]["final_rms_cm"])  # the default seeds are fine
+
+
+def test_a_local_ray_instance_flies_the_same_rows():
+    pytest.importorskip("ray.util.multiprocessing")
+    import ray
+
+    cells = [Cell(("nominal", "pd", "pd"), "paper-2", {}, (("pd", None, ""),), "pd", (3, 4), 40),
+             Cell(("nominal", "hover", "nmpc"), "paper-2", {}, (("hover", None, ""),), "nmpc", (3, 4), 10)]
+    try:
+        on_ray = run_cells(cells, workers=2, address="local")
+    finally:
+        ray.shutdown()
+    here = run_cells(cells, workers=1)
+    for (a, _), (b, _) in zip(on_ray, here):
+        assert _figures(a) == _figures(b)
