@@ -30,6 +30,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import numpy as np
+
 import formation_env
 from baselines import controllers as registry
 from baselines.evaluate import EpisodeMetrics, episode_metrics
@@ -137,8 +139,12 @@ def fly_task(task: Task) -> tuple[Task, list[EpisodeMetrics], list[Trajectory]]:
         start = time.perf_counter()
         trajs = run_batched(cell.scenario, policies, task.seeds, cell.max_cycles, cell.env_options)
         share = (time.perf_counter() - start) / len(task.seeds)
-        metrics = [replace(episode_metrics(t, env, s, first_call=fresh and i == 0, train_seed=train_seed),
-                           wall_s=share) for i, (t, s) in enumerate(zip(trajs, task.seeds))]
+        # a fresh policy's first batched call is step 0 of every formation: left out of each, reported once (whole)
+        metrics = [replace(episode_metrics(t, env, s, first_call=fresh, train_seed=train_seed), wall_s=share)
+                   for t, s in zip(trajs, task.seeds)]
+        if fresh:
+            whole = float(np.nansum([m.first_call_ms for m in metrics]))
+            metrics = [replace(m, first_call_ms=whole if i == 0 else float("nan")) for i, m in enumerate(metrics)]
     else:
         trajs, metrics = [], []
         for i, s in enumerate(task.seeds):
