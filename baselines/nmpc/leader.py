@@ -45,7 +45,19 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from baselines.nmpc.model import INPUT_DIM, RK4_SUBSTEPS, STATE_DIM, InputLimits, attitude_error, discrete_step
+from baselines.nmpc.augment import ModelAugmentation, lag_alpha
+from baselines.nmpc.estimator import EstimatorConfig
+from baselines.nmpc.model import (
+    DISTURBANCE_DIM,
+    INPUT_DIM,
+    RK4_SUBSTEPS,
+    STATE_DIM,
+    InputLimits,
+    attitude_error,
+    discrete_step,
+    lagged_input,
+    steady_input,
+)
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
 from baselines.nmpc.solver import OcpSolver
 from baselines.nmpc.weights import NmpcWeights, connectivity_residual, resolve_weights, sqrt_weight
@@ -59,18 +71,24 @@ SPEED_SMOOTHING = 0.01  # [m/s] ||v_L|| ~ sqrt(||v_L||^2 + eps^2) in eq. 13 (smo
 
 def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = DEFAULT_ALPHA,
                 delta: float = 0.05, horizon: int = 20, substeps: int = RK4_SUBSTEPS,
-                connectivity_radius: float | None = None) -> OcpSpec:
+                connectivity_radius: float | None = None, offset_free: bool = False,
+                lag_alpha: float | None = None) -> OcpSpec:
     """The leader OCP (eqs. 11-15). z = [xi (13), e_1..e_M (3M)], p = [mask (M), v_max_F (M), chi_hat_LF (3M)],
     p_k = v_hat (3).
 
     ``connectivity_radius``: if given, the soft constraint ||chi_LF_i|| <= radius on every predicted stage for
     every visible follower (``connectivity_residual``); None leaves it out.
+
+    Beyond the paper (``augment.py``), as ``follower_spec``: ``offset_free`` appends the disturbance d (6) to p,
+    ``lag_alpha`` the applied input u_a (4) to z. Neither: the paper's OCP.
     """
     m = int(n_followers)
     limits = InputLimits.from_params(params)
-    z = ca.SX.sym("z", STATE_DIM + 3 * m)
+    n_lag = 0 if lag_alpha is None else INPUT_DIM
+    z = ca.SX.sym("z", STATE_DIM + 3 * m + n_lag)
     u = ca.SX.sym("u", INPUT_DIM)
-    p = ca.SX.sym("p", 5 * m)
+    p = ca.SX.sym("p", 5 * m + (DISTURBANCE_DIM if offset_free else 0))
+    dist = p[5 * m:5 * m + DISTURBANCE_DIM] if offset_free else None  # the disturbance d
     pk = ca.SX.sym("v_hat", 3)
     xi = z[:STATE_DIM]
     v, q = xi[3:6], xi[6:10]
@@ -81,7 +99,11 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
         d = ca.sqrt(ca.dot(e, e) + _EPS ** 2)
         closing = ca.fmax(p[m + i] - speed, 0.0)  # eq. 13: (v_max - ||v_L||), clamped at 0
         e_next.append(e - e / d * closing * (1.0 - ca.exp(-alpha * d)) * delta)  # eq. 15 (error form of eq. 13)
-    z_next = ca.vertcat(discrete_step(xi, u, params, delta, substeps), *e_next)
+    if lag_alpha is None:
+        z_next = ca.vertcat(discrete_step(xi, u, params, delta, substeps, dist), *e_next)
+    else:  # the rotors get the lagged input (model.lagged_input), held over the period
+        u_a = lagged_input(z[STATE_DIM + 3 * m:], u, lag_alpha)
+        z_next = ca.vertcat(discrete_step(xi, u_a, params, delta, substeps, dist), *e_next, u_a)
     dynamics_s = ca.Function("leader_fs", [z, u, p, pk, speed], [z_next])
     z_next_v = dynamics_s(z, u, p, pk, ca.sqrt(ca.dot(v, v) + SPEED_SMOOTHING ** 2))
     dynamics = ca.Function("leader_f", [z, u, p, pk], [z_next_v])
@@ -91,7 +113,8 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
         r_form = [sq_f * sum(errs[1:], errs[0])]  # eqs. 9a / 14: vectors summed, then the norm (12b)
     else:
         r_form = [sq_f * e for e in errs]  # sum of per-follower squared norms
-    e_u = (u - limits.u_hover) / limits.u_scale
+    u_ref = limits.u_hover if dist is None else steady_input(dist, params)
+    e_u = (u - u_ref) / limits.u_scale
     r = ca.vertcat(
         *r_form,  # 12b
         sqrt_weight(weights, "q_V") * (pk - v),  # 12a, velocity part (inertial, eq. 9a)
@@ -107,8 +130,9 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
         r = ca.vertcat(r, sq / ca.sqrt(sq + CONNECTIVITY_SMOOTHING ** 2))
     residual = ca.Function("leader_r", [z, u, p, pk], [r])
     terminal = ca.Function("leader_rN", [z, p, pk], [sqrt_weight(weights, "q_N") * (pk - v)])  # 12d
-    name = f"leader_M{m}_N{horizon}_{weights.leader_error_mode}" + ("" if connectivity_radius is None else "_conn")
-    return OcpSpec(name, STATE_DIM + 3 * m, 5 * m, 3, horizon, dynamics, residual, terminal, limits,
+    name = f"leader_M{m}_N{horizon}_{weights.leader_error_mode}" + ("" if connectivity_radius is None else "_conn") \
+        + ("_of" if offset_free else "") + ("" if lag_alpha is None else "_lag")
+    return OcpSpec(name, STATE_DIM + 3 * m + n_lag, int(p.shape[0]), 3, horizon, dynamics, residual, terminal, limits,
                    float(params.v_max), dynamics_s=dynamics_s, speed_smoothing=SPEED_SMOOTHING)
 
 
@@ -124,11 +148,14 @@ class LeaderNmpc:
         delta, horizon: sampling time [s] and N.
         options: ``SolverOptions``.
         connectivity_radius: soft bound on ||chi_LF_i|| [m] (the sensing radius less a margin), None: off.
+        motor_lag_model: actuator time constant tau [s] of the prediction model (beyond the paper), None: off.
+        estimator: ``EstimatorConfig`` of the disturbance EKF (the offset-free NMPC, beyond the paper), None: off.
     """
 
     def __init__(self, params, chi_hat_LF, follower_v_max=None, weights=None, alpha: float = DEFAULT_ALPHA,
                  delta: float = 0.05, horizon: int = 20, options: SolverOptions | None = None,
-                 substeps: int = RK4_SUBSTEPS, connectivity_radius: float | None = None):
+                 substeps: int = RK4_SUBSTEPS, connectivity_radius: float | None = None,
+                 motor_lag_model: float | None = None, estimator: EstimatorConfig | None = None):
         self.params = params
         self.chi_hat = np.asarray(chi_hat_LF, dtype=float).reshape(-1, 3)
         self.m = self.chi_hat.shape[0]
@@ -139,16 +166,28 @@ class LeaderNmpc:
         self.delta = float(delta)
         self.horizon = int(horizon)
         self.connectivity_radius = connectivity_radius
+        self.augmentation = ModelAugmentation(params, delta, InputLimits.from_params(params).u_hover,
+                                              motor_lag_model, estimator, substeps)
         self.spec = leader_spec(params, self.m, self.weights, self.alpha, delta, horizon, substeps,
-                                connectivity_radius)
+                                connectivity_radius, offset_free=estimator is not None,
+                                lag_alpha=lag_alpha(motor_lag_model, delta))
         self.solver = OcpSolver(self.spec, options)
 
     def reset(self) -> None:
         self.solver.reset()
+        self.augmentation.reset()
 
     @property
     def last_stats(self) -> dict:
-        return self.solver.last_stats
+        if not self.augmentation.active:
+            return self.solver.last_stats
+        return {**self.solver.last_stats, **self.augmentation.stats()}
+
+    def fallback(self, reason: str) -> np.ndarray:
+        """A step without a solve (``OcpSolver.fallback``); the lag state and the estimator see its input."""
+        u = self.solver.fallback(reason)
+        self.augmentation.applied(u)
+        return u
 
     def solve(self, xi: np.ndarray, chi_LF: np.ndarray, visible: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
         """Physical input u(k|k).
@@ -163,10 +202,14 @@ class LeaderNmpc:
         vis = (np.asarray(visible, dtype=float).reshape(self.m) > 0.5).astype(float)
         chi = np.asarray(chi_LF, dtype=float).reshape(self.m, 3)
         e0 = np.where(vis[:, None] > 0, self.chi_hat - chi, 0.0)  # eq. 14 per follower
-        z0 = np.concatenate([np.asarray(xi, dtype=float).reshape(STATE_DIM), e0.ravel()])
-        p = np.concatenate([vis, self.follower_v_max, self.chi_hat.ravel()])
+        xi = np.asarray(xi, dtype=float).reshape(STATE_DIM)
+        aug = self.augmentation
+        z0 = np.concatenate([xi, e0.ravel(), aug.z_tail()])
+        p = np.concatenate([vis, self.follower_v_max, self.chi_hat.ravel(), aug.p_tail(xi)])
         P = np.asarray(v_hat, dtype=float).reshape(self.horizon + 1, 3).T
-        return self.solver.solve(z0, p, P)
+        u = self.solver.solve(z0, p, P)
+        aug.applied(u)
+        return u
 
     @property
     def plan(self) -> np.ndarray:

@@ -40,10 +40,14 @@ def rotation_matrix(q):
     )
 
 
-def state_derivative(xi, u, params):
+def state_derivative(xi, u, params, disturbance=None):
     """Eq. 1a-1b: xi_dot = F(xi, u) for one agent, ``params`` a ``QuadrotorParams``.
 
     Written term by term like ``formation_env.dynamics._derivative_row`` so both views round alike.
+
+    ``disturbance`` (beyond the paper, for the offset-free NMPC ``nmpc-of``): None (the paper's eq. 1, exactly the
+    expression above) or a 6-vector d = [f (3), tau_d (3)]: a constant force f [N] in the inertial frame, added as
+    f / m to v' (1a), and a constant torque offset tau_d [N m] in the body frame, added to tau in omega' (1b).
     """
     qx, qy, qz, qw = xi[6], xi[7], xi[8], xi[9]
     wx, wy, wz = xi[10], xi[11], xi[12]
@@ -55,6 +59,10 @@ def state_derivative(xi, u, params):
         2.0 * (qy * qz - qx * qw) * tpm,
         (1.0 - 2.0 * (qx * qx + qy * qy)) * tpm - params.gravity,
     )
+    tau_x, tau_y, tau_z = u[1], u[2], u[3]
+    if disturbance is not None:  # (1a) + f / m, (1b) tau + tau_d
+        dv = dv + disturbance[0:3] / params.mass
+        tau_x, tau_y, tau_z = u[1] + disturbance[3], u[2] + disturbance[4], u[3] + disturbance[5]
     # (1b) q' = 1/2 Omega(q) omega, rows = d/dt of (qx, qy, qz, qw) as printed in eq. 1
     dq = ca.vertcat(
         0.5 * (qw * wx - qz * wy + qy * wz),
@@ -65,22 +73,24 @@ def state_derivative(xi, u, params):
     # (1b) omega' = J^-1 (tau - omega x J omega), J diagonal
     jwx, jwy, jwz = jxx * wx, jyy * wy, jzz * wz
     dw = ca.vertcat(
-        (u[1] - (wy * jwz - wz * jwy)) / jxx,
-        (u[2] - (wz * jwx - wx * jwz)) / jyy,
-        (u[3] - (wx * jwy - wy * jwx)) / jzz,
+        (tau_x - (wy * jwz - wz * jwy)) / jxx,
+        (tau_y - (wz * jwx - wx * jwz)) / jyy,
+        (tau_z - (wx * jwy - wy * jwx)) / jzz,
     )
     return ca.vertcat(xi[3], xi[4], xi[5], dv, dq, dw)
 
 
-def discrete_step(xi, u, params, dt: float, substeps: int = RK4_SUBSTEPS):
-    """Eq. 2: f(xi, u), ZOH of ``u`` over ``dt`` with ``substeps`` RK4 substeps, then quaternion renormalised."""
+def discrete_step(xi, u, params, dt: float, substeps: int = RK4_SUBSTEPS, disturbance=None):
+    """Eq. 2: f(xi, u), ZOH of ``u`` over ``dt`` with ``substeps`` RK4 substeps, then quaternion renormalised.
+
+    ``disturbance``: None (the paper's model) or the constant d of ``state_derivative``, held over the step."""
     h = dt / substeps
     y = xi
     for _ in range(substeps):
-        k1 = state_derivative(y, u, params)
-        k2 = state_derivative(y + 0.5 * h * k1, u, params)
-        k3 = state_derivative(y + 0.5 * h * k2, u, params)
-        k4 = state_derivative(y + h * k3, u, params)
+        k1 = state_derivative(y, u, params, disturbance)
+        k2 = state_derivative(y + 0.5 * h * k1, u, params, disturbance)
+        k3 = state_derivative(y + 0.5 * h * k2, u, params, disturbance)
+        k4 = state_derivative(y + h * k3, u, params, disturbance)
         y = y + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     q = y[6:10]
     q = q / ca.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
@@ -162,3 +172,23 @@ def derivative_function(params) -> ca.Function:
     xi = ca.SX.sym("xi", STATE_DIM)
     u = ca.SX.sym("u", INPUT_DIM)
     return ca.Function("F", [xi, u], [state_derivative(xi, u, params)], ["xi", "u"], ["xi_dot"])
+
+
+DISTURBANCE_DIM = 6
+"""Size of the disturbance d = [f (3) N inertial, tau_d (3) N m body] of ``state_derivative`` (offset-free NMPC)."""
+
+
+def steady_input(disturbance, params):
+    """The input that holds a level hover against the constant disturbance d (CasADi): eq. 1 at rest,
+    R e_3 T = m g e_3 - f and tau = -tau_d, so ``[||m g e_3 - f||, -tau_d]`` (for d = 0 the hover input)."""
+    f = disturbance[0:3]
+    weight = params.mass * params.gravity
+    thrust = ca.sqrt(f[0] * f[0] + f[1] * f[1] + (weight - f[2]) * (weight - f[2]))
+    return ca.vertcat(thrust, -disturbance[3], -disturbance[4], -disturbance[5])
+
+
+def lagged_input(u_applied, u, alpha: float):
+    """The first-order actuator lag of the plant (``formation_env.disturbances``, step 2), CasADi or numpy:
+    the applied input after one control period of command ``u``, ``u_a + alpha (u - u_a)``,
+    ``alpha = 1 - exp(-delta / tau)``; the new u_a is held over the period (ZOH, eq. 2)."""
+    return u_applied + alpha * (u - u_applied)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from baselines.nmpc.estimator import EstimatorConfig
 from baselines.nmpc.follower import FollowerNmpc
 from baselines.nmpc.leader import DEFAULT_ALPHA, LeaderNmpc
 from baselines.nmpc.ocp import SolverOptions
@@ -82,10 +83,11 @@ class FollowerPolicy(_PolicyBase):
     """Follower NMPC (eqs. 16-18) acting from a follower observation."""
 
     def __init__(self, agent, layout, params, chi_hat_FL, delta, horizon, weights=None, options=None,
-                 connectivity_radius=None):
+                 connectivity_radius=None, motor_lag_model=None, estimator=None):
         super().__init__(agent, layout, params,
                          FollowerNmpc(params, chi_hat_FL, weights, delta, horizon, options,
-                                      connectivity_radius=connectivity_radius))
+                                      connectivity_radius=connectivity_radius, motor_lag_model=motor_lag_model,
+                                      estimator=estimator))
         self.chi_hat = np.asarray(chi_hat_FL, dtype=float)
         self.delta = float(delta)
         self.reset()
@@ -102,7 +104,7 @@ class FollowerPolicy(_PolicyBase):
         obs = np.asarray(obs, dtype=np.float64)
         bad = _non_finite_fields(lay, obs, self.FIELDS)
         if bad:
-            return self._action(self.controller.solver.fallback(f"non_finite_observation: {', '.join(bad)}"))
+            return self._action(self.controller.fallback(f"non_finite_observation: {', '.join(bad)}"))
         xi = _own_state(lay, obs)
         v_l = np.asarray(lay.get(obs, "w_v_L"), dtype=float)
         v_hat = np.asarray(lay.get(obs, "w_v_hat_L"), dtype=float)
@@ -121,8 +123,9 @@ class LeaderPolicy(_PolicyBase):
     """Leader NMPC (eqs. 11-15) acting from the leader observation."""
 
     def __init__(self, agent, layout, params, n_followers, follower_v_max, delta, horizon, weights=None,
-                 alpha=DEFAULT_ALPHA, options=None, connectivity_radius=None):
+                 alpha=DEFAULT_ALPHA, options=None, connectivity_radius=None, motor_lag_model=None, estimator=None):
         self.m = int(n_followers)
+        self._motor_lag_model, self._estimator = motor_lag_model, estimator
         self.horizon = int(horizon)
         super().__init__(agent, layout, params, None)
         self._weights, self._alpha, self._options = weights, alpha, options
@@ -140,7 +143,8 @@ class LeaderPolicy(_PolicyBase):
             # chi_hat_LF only enters the initial error (eq. 14): the compiled problem is shared (cached by hash)
             self.controller = LeaderNmpc(self.params, chi_hat, self._follower_v_max, self._weights, self._alpha,
                                          self._delta, self.horizon, self._options,
-                                         connectivity_radius=self._connectivity_radius)
+                                         connectivity_radius=self._connectivity_radius,
+                                         motor_lag_model=self._motor_lag_model, estimator=self._estimator)
 
     def reset(self) -> None:
         if self.controller is not None:
@@ -151,7 +155,7 @@ class LeaderPolicy(_PolicyBase):
         obs = np.asarray(obs, dtype=np.float64)
         bad = _non_finite_fields(lay, obs, self._fields)
         if bad:
-            return self._action(self.controller.solver.fallback(f"non_finite_observation: {', '.join(bad)}"))
+            return self._action(self.controller.fallback(f"non_finite_observation: {', '.join(bad)}"))
         xi = _own_state(lay, obs)
         m = self.m
         chi = np.zeros((m, 3))
@@ -177,7 +181,8 @@ class LeaderPolicy(_PolicyBase):
 
 def make_policies(env, solver: str = "fast", weights=None, alpha: float = DEFAULT_ALPHA,
                   options: SolverOptions | None = None,
-                  connectivity_margin: float | None = CONNECTIVITY_MARGIN) -> dict:
+                  connectivity_margin: float | None = CONNECTIVITY_MARGIN, motor_lag_model: float | None = None,
+                  estimator: EstimatorConfig | None = None) -> dict:
     """NMPC policies ``{agent: policy}`` for a ``formation_env`` env (parallel, AEC, or wrapped).
 
     Args:
@@ -190,6 +195,10 @@ def make_policies(env, solver: str = "fast", weights=None, alpha: float = DEFAUL
         options: full ``SolverOptions`` (overrides ``solver``).
         connectivity_margin: both NMPCs keep every ||chi|| below the sensing radius r less this margin [m], as
             a soft constraint (``weights.connectivity_residual``); None: no connectivity constraint.
+        motor_lag_model: beyond the paper: the actuator time constant tau [s] of a first-order lag in the prediction
+            model (``augment.py``); None (default): the paper's model.
+        estimator: beyond the paper: an ``EstimatorConfig`` turns every agent's NMPC offset-free (a disturbance EKF
+            whose estimate the NMPC predicts with; ``offset_free.make_offset_free_policies``); None (default): off.
     """
     base = getattr(env, "unwrapped", env)
     scenario = base.scenario
@@ -213,10 +222,11 @@ def make_policies(env, solver: str = "fast", weights=None, alpha: float = DEFAUL
         layout = base.observation_layout(agent)
         if index == 0:
             pol = LeaderPolicy(agent, layout, params[0], m, [p.v_max for p in params[1:]], scenario.delta,
-                               scenario.horizon, weights, alpha, options, radius)
+                               scenario.horizon, weights, alpha, options, radius, motor_lag_model, estimator)
             pol._ensure(scenario.chi_hat_LF_array)
         else:
             pol = FollowerPolicy(agent, layout, params[index], scenario.chi_hat_FL_array[index - 1],
-                                 scenario.delta, scenario.horizon, weights, options, radius)
+                                 scenario.delta, scenario.horizon, weights, options, radius, motor_lag_model,
+                                 estimator)
         policies[agent] = pol
     return policies

@@ -1,0 +1,31 @@
+"""The offset-free NMPC (``nmpc-of``, beyond the paper): the paper's leader and follower NMPCs predicting with an
+on-line disturbance estimate.
+
+The paper's NMPC has no integral action: a heavier quad, a weaker motor or a steady wind leave a steady offset (or,
+for the leader, a steady sink). ``nmpc-of`` is the standard remedy (Pannocchia and Rawlings 2003; Maeder, Borrelli
+and Morari 2009): each agent augments eq. 1 with a constant inertial force and a constant body torque offset
+(``model.state_derivative(..., disturbance=d)``), estimates them with an EKF on its own state only
+(``estimator.DisturbanceEkf``), and its NMPC predicts with the estimate, the input cost taken about the input that
+hovers against it (``model.steady_input``). Everything else (costs, constraints, solver, ladder) is the paper's
+NMPC. The estimate is a parameter of the generated code: nothing is rebuilt at run time.
+
+``make_offset_free_policies(env, estimator=EstimatorConfig(), **kwargs)``: ``kwargs`` as ``policies.make_policies``
+(``solver``, ``motor_lag_model`` for an actuator-lag model, ...). ``policy.last_stats`` adds the EKF's figures
+(``estimator.DisturbanceEkf.stats``).
+"""
+
+from __future__ import annotations
+
+from baselines.nmpc.estimator import EstimatorConfig
+from baselines.nmpc.policies import make_policies
+
+
+def make_offset_free_policies(env, estimator: EstimatorConfig | None = None, **kwargs) -> dict:
+    """Offset-free NMPC policies ``{agent: policy}`` for every agent of ``env`` (leader included).
+
+    Args:
+        env: the environment (as ``make_policies``).
+        estimator: the EKF's tuning (default ``EstimatorConfig()``).
+        **kwargs: the other arguments of ``policies.make_policies``.
+    """
+    return make_policies(env, estimator=EstimatorConfig() if estimator is None else estimator, **kwargs)
