@@ -349,3 +349,29 @@ register("ppo-robust", _make_ppo_robust, missing=_robust_missing,
 register("rllib", _make_rllib, path="required", own_leader=True, missing=_rllib_missing,
          description="RLlib PPO team: rllib:DIR, a checkpoint or run folder of `formation-env rllib train` (its "
          "learned leader, or the fixed leader it was trained with)")
+
+
+# ---------------------------------------------------------------- the offset-free NMPC (issue 17, beyond the paper)
+
+OF_LAG_MODEL = 0.05
+"""[s] the actuator time constant of ``nmpc-of-lag``'s prediction model (that of the suite's ``motor-lag`` plant)."""
+
+
+def _offset_free_family(env: Any, **kwargs: Any) -> dict[str, Policy]:
+    problem = _nmpc_missing()
+    if problem is not None:
+        raise RuntimeError(f"controller/leader 'nmpc-of' needs {problem} or drop 'nmpc-of'.")
+    from baselines.nmpc.offset_free import make_offset_free_policies
+
+    return make_offset_free_policies(env, **kwargs)
+
+
+def _offset_free_lag_family(env: Any, **kwargs: Any) -> dict[str, Policy]:
+    return _offset_free_family(env, **{"motor_lag_model": OF_LAG_MODEL, **kwargs})
+
+
+register("nmpc-of", family=_offset_free_family, missing=_nmpc_missing,
+         description="offset-free NMPC, beyond the paper: the paper's NMPC predicting with an EKF disturbance "
+         "estimate (leader and followers; the 'nmpc' extra)")
+register("nmpc-of-lag", family=_offset_free_lag_family, missing=_nmpc_missing,
+         description=f"nmpc-of with a first-order actuator lag of {OF_LAG_MODEL * 1e3:.0f} ms in its prediction model")

@@ -100,7 +100,7 @@ def follower_spec(params, weights: NmpcWeights, delta: float = 0.05, horizon: in
     key = f"follower_N{horizon}" + ("" if connectivity_radius is None else "_conn") + ("_of" if offset_free else "") \
         + ("" if lag_alpha is None else "_lag")
     return OcpSpec(key, STATE_DIM + 3 + n_lag, int(p.shape[0]), 0, horizon, dynamics, residual, terminal, limits,
-                   float(params.v_max))
+                   float(params.v_max), delta=float(delta))
 
 
 class FollowerNmpc:

@@ -21,10 +21,13 @@ class IpoptNlp:
         spec: the OCP.
         options: solver options (slack weights, ``ipopt_options``).
         speed_limit: the planned speed limit v_lim [m/s].
+        max_wall_time: IPOPT's own wall-time limit [s] (None: ``options.time_limit``; as the fast solver's rung,
+            its real-time budget).
     """
 
-    def __init__(self, spec: OcpSpec, options: SolverOptions, speed_limit: float):
+    def __init__(self, spec: OcpSpec, options: SolverOptions, speed_limit: float, max_wall_time: float | None = None):
         self.spec, self.options, self.speed_limit = spec, options, float(speed_limit)
+        self.max_wall_time = options.time_limit if max_wall_time is None else max_wall_time
         self.N, self.nu = spec.horizon, INPUT_DIM
         self.nU = self.N * self.nu
         self._build()
@@ -66,8 +69,8 @@ class IpoptNlp:
         nlp = {"x": x, "p": ca.vertcat(z0, p, ca.vec(P)), "f": J, "g": ca.vertcat(*g)}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "error_on_fail": False,
                 "ipopt.max_iter": 200}
-        if self.options.time_limit:  # IPOPT stops itself at the solver's time limit (it needs > 0)
-            opts["ipopt.max_wall_time"] = float(self.options.time_limit)
+        if self.max_wall_time:  # IPOPT stops itself at the solver's time limit (it needs > 0)
+            opts["ipopt.max_wall_time"] = float(self.max_wall_time)
         opts.update({k if k.startswith("ipopt.") or k in ("jit",) else f"ipopt.{k}": v
                      for k, v in self.options.ipopt_options.items()})
         self._nlp = ca.nlpsol(f"{spec.name}_ipopt", "ipopt", nlp, opts)

@@ -133,7 +133,7 @@ def leader_spec(params, n_followers: int, weights: NmpcWeights, alpha: float = D
     name = f"leader_M{m}_N{horizon}_{weights.leader_error_mode}" + ("" if connectivity_radius is None else "_conn") \
         + ("_of" if offset_free else "") + ("" if lag_alpha is None else "_lag")
     return OcpSpec(name, STATE_DIM + 3 * m + n_lag, int(p.shape[0]), 3, horizon, dynamics, residual, terminal, limits,
-                   float(params.v_max), dynamics_s=dynamics_s, speed_smoothing=SPEED_SMOOTHING)
+                   float(params.v_max), dynamics_s=dynamics_s, speed_smoothing=SPEED_SMOOTHING, delta=float(delta))
 
 
 class LeaderNmpc:

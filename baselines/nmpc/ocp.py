@@ -42,6 +42,7 @@ class OcpSpec:
             s. The condensed RTI then adds the exact curvature of s (weighted by d cost / d s >= 0) to the
             Gauss-Newton Hessian: the leader's eq. 13 has a large residual whose dependence on ||v_L|| plain
             Gauss-Newton misses, and its closed loop diverges without it.
+        delta: the control period [s] (the unit of ``SolverOptions.budget``); None: unknown (no budget).
     """
 
     name: str
@@ -56,6 +57,7 @@ class OcpSpec:
     v_max: float
     dynamics_s: ca.Function | None = None
     speed_smoothing: float | None = None
+    delta: float | None = None
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,14 @@ class SolverOptions:
         time_limit: wall-time budget of one control step [s] (None: no limit). The SQP stops iterating at it,
             IPOPT is given it as ``max_wall_time``, and a step that still exceeds it is reported (``slow``) and
             replaced by the shifted plan.
+        budget: real-time budget of one control step of the fast solver, in control periods (1.0: one period
+            delta; None: none, the paper's ladder). Where it is spent the ladder climbs no further (no more SQP
+            iterations, no IPOPT rung started), the IPOPT rung is given the budget as ``max_wall_time``, and the
+            step applies the best plan it has (an SQP plan that improved on the shifted one, reported degraded,
+            else the shifted plan). Every step that stopped at the budget or ended over it is reported
+            (``last_stats``: ``budget_stop``, ``over_budget``; counts ``budget_stops``, ``over_budget_steps``).
+            Unlike ``time_limit`` it does not discard a plan that arrives late. Wall time: a run whose steps hit it
+            depends on the machine's speed (the counts say whether any did). ``nmpc-of`` flies with 1.0.
         ipopt_options: extra IPOPT options (for ``solver="ipopt"`` and the IPOPT rung).
     """
 
@@ -100,6 +110,7 @@ class SolverOptions:
     slack_l2: float = 1e5
     time_limit: float | None = None
     speed_margin: float = 0.005
+    budget: float | None = None
     ipopt_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -116,6 +127,10 @@ class SolverOptions:
         if self.time_limit is not None and not (np.isfinite(self.time_limit) and self.time_limit >= 0):
             raise ValueError(f"SolverOptions.time_limit must be None or a finite number >= 0 [s], "
                              f"got {self.time_limit!r}")
+        if self.budget is not None and (isinstance(self.budget, bool) or not isinstance(self.budget, (int, float))
+                                        or not np.isfinite(self.budget) or self.budget <= 0):
+            raise ValueError(f"SolverOptions.budget must be None or a finite number > 0 [control periods], "
+                             f"got {self.budget!r}")
 
 
 def _resolve_solver(options: SolverOptions) -> tuple[str, bool]:

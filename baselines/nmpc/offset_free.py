@@ -17,15 +17,28 @@ NMPC. The estimate is a parameter of the generated code: nothing is rebuilt at r
 from __future__ import annotations
 
 from baselines.nmpc.estimator import EstimatorConfig
-from baselines.nmpc.policies import make_policies
+from baselines.nmpc.ocp import SolverOptions
+from baselines.nmpc.policies import SOLVER_ALIASES, make_policies
+
+DEFAULT_BUDGET = 1.0
+"""The real-time budget of ``nmpc-of``'s fast solver per control step, in control periods (``SolverOptions.budget``)."""
 
 
-def make_offset_free_policies(env, estimator: EstimatorConfig | None = None, **kwargs) -> dict:
+def make_offset_free_policies(env, estimator: EstimatorConfig | None = None, solver: str = "fast",
+                              options: SolverOptions | None = None, **kwargs) -> dict:
     """Offset-free NMPC policies ``{agent: policy}`` for every agent of ``env`` (leader included).
 
     Args:
         env: the environment (as ``make_policies``).
         estimator: the EKF's tuning (default ``EstimatorConfig()``).
-        **kwargs: the other arguments of ``policies.make_policies``.
+        solver: as ``make_policies``; the fast solver runs with a real-time budget of ``DEFAULT_BUDGET`` control
+            periods per step.
+        options: full ``SolverOptions`` (overrides ``solver`` and the default budget).
+        **kwargs: the other arguments of ``policies.make_policies`` (e.g. ``motor_lag_model``).
     """
-    return make_policies(env, estimator=EstimatorConfig() if estimator is None else estimator, **kwargs)
+    if options is None:
+        if solver not in SOLVER_ALIASES:
+            raise ValueError(f"unknown solver {solver!r}; use one of {sorted(SOLVER_ALIASES)}")
+        options = SolverOptions(solver=SOLVER_ALIASES[solver], budget=DEFAULT_BUDGET)
+    return make_policies(env, options=options, estimator=EstimatorConfig() if estimator is None else estimator,
+                         **kwargs)

@@ -16,6 +16,13 @@ rung's check (the judge or IPOPT's convergence). An SQP plan that neither conver
 improved the merit over the shifted plan, is applied and reported ``"degraded (<reason>)"``; a fallback is
 ``"fallback_shift (<reason>)"`` or ``"fallback_hover (<reason>)"``. Solve times include every iteration of the call,
 the first call's included (there are no untimed start-up iterations).
+
+The real-time budget (``SolverOptions.budget``, in control periods; off for the paper's ``nmpc``, one period for
+``nmpc-of``) caps the ladder: the SQP stops iterating and IPOPT is not started once it is spent, and the IPOPT rung
+stops itself at it. Why it matters: under a persistent model mismatch (an unmodelled 50 ms motor lag) the plant
+never follows the plan, the shifted plan starts every step over the speed limit with a merit of 1e4-1e5 (the soft
+speed penalty), the first iteration is judged untrusted, and the growing oscillation ends in 25 SQP iterations and
+IPOPT on step after step. Every budget stop and every step over the budget is reported.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from baselines.nmpc.ocp import OcpSpec, SolverOptions, _resolve_solver
 from baselines.nmpc.rti import CondensedRti
 
 RUNGS = ("rti", "sqp", "ipopt", "shift", "hover")
-COUNTER_NAMES = ("solves", *RUNGS, "degraded", "slow", "fallbacks", "hover_fallbacks")
+COUNTER_NAMES = ("solves", *RUNGS, "degraded", "slow", "fallbacks", "hover_fallbacks", "budget_stops", "over_budget")
 
 
 def _zero_counters() -> dict[str, int]:
@@ -61,6 +68,9 @@ class OcpSolver:
         self.nu = INPUT_DIM
         self.nU = self.N * self.nu
         self.speed_limit = spec.v_max * (1.0 - self.options.speed_margin)
+        # the real-time budget [s] of one step (fast solver only: the IPOPT reference is never cut)
+        budget = self.options.budget
+        self.budget = None if budget is None or spec.delta is None or self.solver != "rti" else budget * spec.delta
         self.build_info: dict = {}
         t0 = time.perf_counter()
         self._rti: CondensedRti | None = None
@@ -96,7 +106,8 @@ class OcpSolver:
         if self._ipopt is not None:
             return self._ipopt, 0.0
         t0 = time.perf_counter()
-        self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit)
+        limits = [t for t in (self.options.time_limit, self.budget) if t is not None]
+        self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit, min(limits) if limits else None)
         build = time.perf_counter() - t0
         self.build_info["ipopt_build_time"] = build
         return self._ipopt, build
@@ -122,6 +133,14 @@ class OcpSolver:
         if outcome["rung"] != "fallback" and limit is not None and elapsed > limit:
             self._count("slow")
             outcome = {**outcome, "rung": "fallback", "reason": f"slow ({elapsed * 1e3:.1f} ms)"}
+        if self.budget is not None:
+            outcome["over_budget"] = elapsed > self.budget
+            if outcome["over_budget"]:
+                self._count("over_budget")
+                reason = f"over budget ({elapsed * 1e3:.1f} > {self.budget * 1e3:.1f} ms)"
+                outcome["reason"] = f"{outcome['reason']}; {reason}" if outcome.get("reason") else reason
+            if outcome.get("budget_stop"):
+                self._count("budget_stops")
         u = self._apply(outcome)
         self.last_stats = self._stats(outcome, elapsed)
         self._advance()
@@ -140,7 +159,8 @@ class OcpSolver:
     def _climb(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, t0: float) -> dict:
         """Climb the ladder; returns the outcome: ``rung``, the plan ``U`` / ``lam`` and the step's figures."""
         o = self.options
-        deadline = None if o.time_limit is None else t0 + o.time_limit
+        ends = [t for t in (o.time_limit, self.budget) if t is not None]
+        deadline = t0 + min(ends) if ends else None
         if self._rti is None:
             return self._try_ipopt(z0, p, P, {"reason": "", "iterations": 0})
         res = self._rti.sqp(z0, p, P, self.U, self.lam, o.max_sqp_iterations, deadline)
@@ -150,11 +170,17 @@ class OcpSolver:
                     "iterations": res.iterations, "reason": ""}
         reason = "qp_failed" if res is None else res.reason
         base = {"reason": reason, "iterations": 0 if res is None else res.iterations, "sqp": res}
+        if self.budget is not None and res is not None and res.reason.startswith("time limit"):
+            base["budget_stop"] = True
         if o.escalate_ipopt and (deadline is None or time.perf_counter() < deadline):
             outcome = self._try_ipopt(z0, p, P, base)
             if outcome["rung"] == "ipopt":
                 return outcome
             base.update(reason=outcome["reason"], build_time=outcome["build_time"], iterations=outcome["iterations"])
+            if self.budget is not None and "WallTime" in outcome["reason"]:  # IPOPT stopped itself at the budget
+                base["budget_stop"] = True
+        elif o.escalate_ipopt and self.budget is not None:
+            base.update(reason=f"{reason}; budget spent, no ipopt", budget_stop=True)
         self._ipopt_warm = False
         if res is not None and res.merit < res.merit_start:  # improves on the shifted plan: apply, degraded
             return {**base, "rung": "sqp", "degraded": True, "U": res.U, "lam": res.lam}
@@ -223,6 +249,10 @@ class OcpSolver:
                  "fallbacks": c["fallbacks"], "hover_fallbacks": c["hover_fallbacks"], "slow": c["slow"],
                  "degraded_steps": c["degraded"], "escalations": c["ipopt"],
                  "fallbacks_total": self.counters_total["fallbacks"], "detail": reason}
+        if self.budget is not None:
+            stats.update(budget=self.budget, budget_stop=bool(outcome.get("budget_stop")),
+                         over_budget=bool(outcome.get("over_budget")), budget_stops=c["budget_stops"],
+                         over_budget_steps=c["over_budget"])
         if res is not None:
             stats.update(cost_shift=res.merit_start, merit=res.merit, speed_excess=res.speed_excess,
                          alpha=res.alpha, step_inf=res.step_inf, ratio=res.ratio, soft_qps=res.soft_qps)
