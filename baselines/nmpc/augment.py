@@ -16,6 +16,8 @@ With neither option every tail is empty and the NMPC is the paper's, bit for bit
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from baselines.nmpc.estimator import DisturbanceEkf, EstimatorConfig
@@ -66,6 +68,7 @@ class ModelAugmentation:
     def reset(self) -> None:
         self.u_applied = self.u_hover.copy()  # the lag state (as the env's at reset)
         self.u_plant: np.ndarray | None = None  # the input the plant applied over the last period (for the EKF)
+        self.estimator_time = 0.0  # [s] wall time of the last EKF step
         if self.ekf is not None:
             self.ekf.reset()
 
@@ -77,7 +80,10 @@ class ModelAugmentation:
         """The OCP parameter's tail: the estimate d after this step's EKF update on the own state ``xi``, or nothing."""
         if self.ekf is None:
             return _EMPTY
-        return self.ekf.update(xi, self.u_plant)
+        t0 = time.perf_counter()
+        d = self.ekf.update(xi, self.u_plant)
+        self.estimator_time = time.perf_counter() - t0
+        return d
 
     def applied(self, u: np.ndarray) -> None:
         """Record the command ``u`` sent this step: the lag state moves on, and the EKF's next prediction uses the
@@ -90,8 +96,9 @@ class ModelAugmentation:
             self.u_plant = u.copy()
 
     def stats(self) -> dict:
-        """The EKF's ``stats()`` (empty without an estimator) and the lag model's tau."""
-        out = {} if self.ekf is None else self.ekf.stats()
+        """The EKF's ``stats()`` and ``estimator_time`` [s] (its wall time this step; none without an estimator)
+        and the lag model's tau (``motor_lag_model`` [s])."""
+        out = {} if self.ekf is None else {**self.ekf.stats(), "estimator_time": self.estimator_time}
         if self.alpha is not None:
             out["motor_lag_model"] = float(self.motor_lag_model)
         return out

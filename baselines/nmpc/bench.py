@@ -12,7 +12,10 @@ comparable even on a noisy machine:
    ring, ``ring_scenario``), fast solver: per-solve p50 / p99 / max, the followers' p50, the steps flown, and the
    build time of the policies (code generation and C compilation of the leader's problem, which grows with M;
    "cached" when the compiled library was already on disk). An M whose build fails is reported as failed, never
-   dropped.
+   dropped;
+3. ``nmpc-of`` against ``nmpc`` (issue 17): paper-2, fast solver, the two alternated episode by episode (``OF_REPEATS``
+   each, same seed): the per-step compute of the paper NMPC (``solve_time``) against the offset-free NMPC's solve
+   plus disturbance EKF (``solve_time + estimator_time``), p50 / p99 / max per role, and the ratio of the medians.
 """
 
 from __future__ import annotations
@@ -115,10 +118,51 @@ def run_nmpc_bench(steps: int = 200, quick: bool = False, seed: int = 0, env_opt
             lines.append(f"speed-up (median ipopt / median fast), {role}: {ratio:.1f}x")
         rel = (f["cost"] - i["cost"]) / abs(i["cost"])
         lines.append(f"closed-loop cost, fast relative to ipopt: {100 * rel:+.2f} %")
+    lines += ["", *_offset_free_lines(steps, seed, env_options, echo)]
     lines += ["", *_scaling_lines(scaling, steps, seed, env_options, policy_kwargs, echo)]
     lines.append("")
     lines.append("targets [ms]: follower <= 1.5, leader-2 <= 2, leader-5 <= 3 (paper, ACADO on i7-8750H: 2.2, 4, 11)")
     return "\n".join(lines)
+
+
+OF_REPEATS = 2
+"""Episodes of each of nmpc and nmpc-of in the side-by-side row (alternated: nmpc, nmpc-of, nmpc, ...)."""
+
+
+def _of_times(traj, agents) -> np.ndarray:
+    """Per-step compute of the offset-free NMPC: solve plus EKF [ms]."""
+    return 1e3 * np.array([s["solve_time"] + s.get("estimator_time", 0.0) for a in agents
+                           for s in traj.stats.get(a, []) if "solve_time" in s])
+
+
+def _offset_free_lines(steps, seed, env_options, echo) -> list[str]:
+    """nmpc (solve) against nmpc-of (solve + EKF), alternated in this process (see the module docstring)."""
+    from baselines.nmpc.offset_free import make_offset_free_policies
+
+    times: dict[str, dict[str, list]] = {name: {"leader": [], "follower": [], "ekf": []}
+                                         for name in ("nmpc", "nmpc-of")}
+    for _ in range(OF_REPEATS):
+        for name, factory in (("nmpc", make_policies), ("nmpc-of", make_offset_free_policies)):
+            env = formation_env.parallel_env("paper-2", max_cycles=steps, **env_options)
+            traj = run_episode(env, factory(env), seed=seed)
+            timer = _times if name == "nmpc" else _of_times
+            times[name]["leader"].append(timer(traj, traj.agents[:1]))
+            times[name]["follower"].append(timer(traj, traj.agents[1:]))
+            times[name]["ekf"].append(1e3 * np.array([s.get("estimator_time", np.nan) for a in traj.agents
+                                                      for s in traj.stats.get(a, [])]))
+            if echo:
+                echo(f"  {name}: done")
+    lines = [f"nmpc-of against nmpc (paper-2, fast, {steps} steps, {OF_REPEATS} alternated episodes each): per-step "
+             "compute [ms], nmpc: solve, nmpc-of: solve + EKF",
+             f"{'':8s} {'role':9s} {'p50':>7s} {'p99':>7s} {'max':>7s}"]
+    for role in ("leader", "follower"):
+        for name in ("nmpc", "nmpc-of"):
+            lines.append(f"{name:8s} {role:9s} {_stat(np.concatenate(times[name][role]))}")
+        ratio = np.median(np.concatenate(times["nmpc-of"][role])) / np.median(np.concatenate(times["nmpc"][role]))
+        lines.append(f"ratio of the medians (nmpc-of / nmpc), {role}: {ratio:.2f}x")
+    ekf = np.concatenate(times["nmpc-of"]["ekf"])
+    lines.append(f"nmpc-of EKF alone: p50 {np.nanmedian(ekf):.3f} ms, max {np.nanmax(ekf):.3f} ms")
+    return lines
 
 
 def _scaling_lines(scaling, steps, seed, env_options, policy_kwargs, echo) -> list[str]:
