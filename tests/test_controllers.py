@@ -98,7 +98,8 @@ def test_a_registered_leading_controller_is_a_leader_and_a_fixed_policy(register
     assert set(fixed) == set(env.possible_agents) and fixed["leader"](None)[0] == np.float32(0.03)
     gym_env = adapters.FollowerGymEnv("paper-2", leader="toy-lead", max_cycles=5)
     assert isinstance(gym_env.fixed["leader"], ConstantPolicy)
-    with pytest.raises(ValueError, match=r"unknown fixed policy 'ppo'; valid: \['nmpc', 'pd', 'hover', 'nmpc-of', 'nmpc-of-lag', 'toy-lead'\]"):
+    fixed_names = r"\['nmpc', 'pd', 'hover', 'nmpc-of', 'nmpc-of-lag', 'toy-lead'\]"
+    with pytest.raises(ValueError, match=r"unknown fixed policy 'ppo'; valid: " + fixed_names):
         adapters.make_fixed_policies("ppo", env)
 
 

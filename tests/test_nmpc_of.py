@@ -143,9 +143,13 @@ def test_nmpc_of_removes_the_steady_offset_of_heavier_followers_and_the_paper_nm
 
 
 def test_motor_lag_with_the_lag_model_needs_no_escalation():
-    """motor-lag (a 50 ms plant lag), nmpc-of with the lag model: the RTI's judge trusts (nearly) every step, IPOPT
-    never runs, and no step hits the real-time budget (one control period)."""
-    traj = _flight(controllers.get("nmpc-of-lag").family, 60, motor_lag=0.05)
+    """motor-lag (a 50 ms plant lag), nmpc-of with the lag model and a real-time budget of one control period: the
+    RTI's judge trusts (nearly) every step and IPOPT never runs."""
+
+    def factory(env):
+        return make_offset_free_policies(env, motor_lag_model=0.05, options=SolverOptions(budget=1.0))
+
+    traj = _flight(factory, 60, motor_lag=0.05)
     assert not traj.termination_reason
     stats = [s for a in traj.agents for s in traj.stats[a]]
     rungs = [s["rung"] for s in stats]
@@ -156,8 +160,8 @@ def test_motor_lag_with_the_lag_model_needs_no_escalation():
 
 def test_budget_stops_the_ladder_and_is_reported():
     """The budget honoured: with a budget no iteration fits in (1e-6 control periods), a step the judge rejects
-    (a 90 deg yaw error from rest) never reaches IPOPT, and every step is reported over budget. Without a budget
-    the same step escalates (the paper ladder)."""
+    (a 90 deg yaw error from rest) runs its SQP iterations but never reaches IPOPT, and is reported over budget.
+    Without a budget the same step escalates (the paper ladder)."""
     params = _params()
     xi = hover_state((0.0, 0.0, 1.0))
     xi[6:10] = [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]
@@ -170,7 +174,7 @@ def test_budget_stops_the_ladder_and_is_reported():
 
     cut = first_step(1e-6)
     s = cut.last_stats
-    assert s["rung"] != "ipopt" and s["iterations"] == 1 and s["budget_stop"] and s["over_budget"]
+    assert s["rung"] != "ipopt" and s["iterations"] == 2 and s["budget_stop"] and s["over_budget"]
     assert cut.solver.counters["ipopt"] == 0 and s["budget_stops"] == 1 and s["over_budget_steps"] == 1
     assert "budget spent, no ipopt" in s["detail"] and "over budget" in s["detail"]
     free = first_step(None)
@@ -187,7 +191,7 @@ def test_nmpc_of_is_registered_as_a_leader():
         action = pols[agent](obs[agent])
         assert action.shape == (4,) and np.isfinite(action).all()
         stats = pols[agent].last_stats
-        assert stats["status"] == "ok" and stats["estimator_status"] == "init" and stats["budget"] == DELTA
+        assert stats["status"] == "ok" and stats["estimator_status"] == "init" and "budget" not in stats
 
 
 # ------------------------------------------------------------------------------------------------ the paper NMPC

@@ -86,10 +86,11 @@ class SolverOptions:
             IPOPT is given it as ``max_wall_time``, and a step that still exceeds it is reported (``slow``) and
             replaced by the shifted plan.
         budget: real-time budget of one control step of the fast solver, in control periods (1.0: one period
-            delta; None: none, the paper's ladder). Where it is spent the ladder climbs no further (no more SQP
-            iterations, no IPOPT rung started), the IPOPT rung is given the budget as ``max_wall_time``, and the
-            step applies the best plan it has (an SQP plan that improved on the shifted one, reported degraded,
-            else the shifted plan). Every step that stopped at the budget or ended over it is reported
+            delta; None: none, the paper's ladder). It bounds the IPOPT rung: IPOPT is not started when the SQP
+            has spent the budget and is given the budget as ``max_wall_time``; the step then applies the best plan
+            it has (an SQP plan that improved on the shifted one, reported degraded, else the shifted plan). The
+            SQP's own iterations (``max_sqp_iterations``) are not cut by it. Every step that stopped at the budget
+            or ended over it is reported
             (``last_stats``: ``budget_stop``, ``over_budget``; counts ``budget_stops``, ``over_budget_steps``).
             Unlike ``time_limit`` it does not discard a plan that arrives late. Wall time: a run whose steps hit it
             depends on the machine's speed (the counts say whether any did). ``nmpc-of`` flies with 1.0.

@@ -20,8 +20,11 @@ from baselines.nmpc.estimator import EstimatorConfig
 from baselines.nmpc.ocp import SolverOptions
 from baselines.nmpc.policies import SOLVER_ALIASES, make_policies
 
-DEFAULT_BUDGET = 1.0
-"""The real-time budget of ``nmpc-of``'s fast solver per control step, in control periods (``SolverOptions.budget``)."""
+DEFAULT_BUDGET: float | None = None
+"""The real-time budget of ``nmpc-of``'s fast solver per control step, in control periods (``SolverOptions.budget``).
+
+Off by default: with one period (tried as the default) an airframe episode (seed 0) flipped on the shared, loaded
+machine, where a failed QP needed the IPOPT rung that the budget cut. ``options=SolverOptions(budget=1.0)`` sets it."""
 
 
 def make_offset_free_policies(env, estimator: EstimatorConfig | None = None, solver: str = "fast",
@@ -31,8 +34,7 @@ def make_offset_free_policies(env, estimator: EstimatorConfig | None = None, sol
     Args:
         env: the environment (as ``make_policies``).
         estimator: the EKF's tuning (default ``EstimatorConfig()``).
-        solver: as ``make_policies``; the fast solver runs with a real-time budget of ``DEFAULT_BUDGET`` control
-            periods per step.
+        solver: as ``make_policies`` (the real-time budget: ``DEFAULT_BUDGET``).
         options: full ``SolverOptions`` (overrides ``solver`` and the default budget).
         **kwargs: the other arguments of ``policies.make_policies`` (e.g. ``motor_lag_model``).
     """

@@ -18,11 +18,12 @@ improved the merit over the shifted plan, is applied and reported ``"degraded (<
 the first call's included (there are no untimed start-up iterations).
 
 The real-time budget (``SolverOptions.budget``, in control periods; off for the paper's ``nmpc``, one period for
-``nmpc-of``) caps the ladder: the SQP stops iterating and IPOPT is not started once it is spent, and the IPOPT rung
-stops itself at it. Why it matters: under a persistent model mismatch (an unmodelled 50 ms motor lag) the plant
-never follows the plan, the shifted plan starts every step over the speed limit with a merit of 1e4-1e5 (the soft
-speed penalty), the first iteration is judged untrusted, and the growing oscillation ends in 25 SQP iterations and
-IPOPT on step after step. Every budget stop and every step over the budget is reported.
+``nmpc-of``) caps the ladder's expensive rung: IPOPT is not started once the budget is spent by the SQP, and it
+stops itself at the budget (the SQP's iterations, ~0.5 ms each, are not cut: cutting them on a loaded machine left
+one-iteration plans that flipped a quad). Why it matters: under a persistent model mismatch (an unmodelled 50 ms
+motor lag) the plant never follows the plan, the shifted plan starts every step over the speed limit with a merit
+of 1e4-1e5 (the soft speed penalty), the first iteration is judged untrusted, and the growing oscillation ends in
+25 SQP iterations and IPOPT on step after step. Every budget stop and every step over the budget is reported.
 """
 
 from __future__ import annotations
@@ -159,19 +160,18 @@ class OcpSolver:
     def _climb(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, t0: float) -> dict:
         """Climb the ladder; returns the outcome: ``rung``, the plan ``U`` / ``lam`` and the step's figures."""
         o = self.options
-        ends = [t for t in (o.time_limit, self.budget) if t is not None]
-        deadline = t0 + min(ends) if ends else None
+        deadline = None if o.time_limit is None else t0 + o.time_limit
         if self._rti is None:
             return self._try_ipopt(z0, p, P, {"reason": "", "iterations": 0})
         res = self._rti.sqp(z0, p, P, self.U, self.lam, o.max_sqp_iterations, deadline)
+        if self.budget is not None:  # the budget bounds the IPOPT rung (the SQP's iterations are cheap)
+            deadline = t0 + self.budget if deadline is None else min(deadline, t0 + self.budget)
         if res is not None and res.converged:
             self._ipopt_warm = False
             return {"rung": "rti" if res.iterations == 1 else "sqp", "U": res.U, "lam": res.lam, "sqp": res,
                     "iterations": res.iterations, "reason": ""}
         reason = "qp_failed" if res is None else res.reason
         base = {"reason": reason, "iterations": 0 if res is None else res.iterations, "sqp": res}
-        if self.budget is not None and res is not None and res.reason.startswith("time limit"):
-            base["budget_stop"] = True
         if o.escalate_ipopt and (deadline is None or time.perf_counter() < deadline):
             outcome = self._try_ipopt(z0, p, P, base)
             if outcome["rung"] == "ipopt":
