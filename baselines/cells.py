@@ -127,6 +127,12 @@ def _policies(task: Task) -> tuple[Any, dict, bool]:
     return env, policies, True
 
 
+def _clear_cache() -> None:
+    while _CACHE:
+        _, (env, _) = _CACHE.popitem()
+        env.close()
+
+
 def fly_task(task: Task) -> tuple[Task, list[EpisodeMetrics], list[Trajectory]]:
     """Fly one task (in whichever process runs it); returns it with its episodes' metrics and trajectories (the
     latter only with ``keep_trajectories``)."""
@@ -224,6 +230,7 @@ def run_cells(cells: Sequence[Cell], workers: int = 1, address: str | None = Non
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    _clear_cache()  # every run builds its policies afresh (and forked workers inherit none)
     tasks = tasks_of(cells, workers if address is None else max(workers, 2), keep_trajectories)
     # the slow cells first (the NMPC's), so that the last tasks to finish are short ones
     tasks.sort(key=lambda t: (t.spec.batched(), t.cell))
