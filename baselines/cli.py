@@ -57,6 +57,8 @@ def _unavailable(name: str, exc: ImportError, extra: str = "all") -> click.Comma
         "train": "baselines.ppo.commands:train_command",
         "paper": "baselines.paper:paper_command",
         "rllib": "baselines.rllib.commands:rllib_group",
+        "demos": "baselines.imitation.commands:demos_command",
+        "imitate": "baselines.imitation.commands:imitate_command",
     },
 )
 @click.version_option(package_name="formation-env")

@@ -349,3 +349,29 @@ register("ppo-robust", _make_ppo_robust, missing=_robust_missing,
 register("rllib", _make_rllib, path="required", own_leader=True, missing=_rllib_missing,
          description="RLlib PPO team: rllib:DIR, a checkpoint or run folder of `formation-env rllib train` (its "
          "learned leader, or the fixed leader it was trained with)")
+
+
+# ---------------------------------------------------------------- distilled (baselines/imitation)
+
+DISTILLED_FILE = Path(__file__).resolve().parent / "imitation" / "shipped" / "paper2_follower_distilled.zip"
+DISTILLED_COMMAND = ("formation-env imitate --expert nmpc --algorithm dagger --agent follower "
+                     "(the command in the README's imitation section)")
+
+
+def _distilled_missing() -> str | None:
+    if not DISTILLED_FILE.exists():
+        return f"the shipped distilled follower policy {DISTILLED_FILE} is missing; train it with `{DISTILLED_COMMAND}`"
+    return _ppo_missing()
+
+
+def _make_distilled(env: Any, path: str | None, leader: LeaderFactory) -> dict[str, Policy]:
+    """The NMPC distilled into an SB3 follower policy (``baselines.imitation``): the shipped file, or a policy zip
+    / run folder of ``formation-env imitate`` (the same file format as the PPO policies)."""
+    if path is None and not DISTILLED_FILE.exists():
+        raise FileNotFoundError(_distilled_missing())
+    return _ppo_from(env, DISTILLED_FILE if path is None else path, leader)
+
+
+register("distilled", _make_distilled, path="optional", missing=_ppo_missing,
+         description="the NMPC distilled into a follower policy (DAgger, baselines.imitation): the shipped policy, or "
+         "distilled:PATH (a policy zip or a run folder of `formation-env imitate`)")

@@ -49,12 +49,15 @@ _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not 
 @click.option("--eval-every", type=click.IntRange(min=1), default=_DEFAULTS["eval_every"], show_default=True)
 @click.option("--eval-episodes", type=click.IntRange(min=1), default=_DEFAULTS["eval_episodes"], show_default=True)
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar.")
+@click.option("--init-from", default=None, type=click.Path(exists=True),
+              help="Start PPO from a saved policy (zip or run folder, e.g. of `formation-env imitate`) instead of a "
+                   "fresh network; replaces --bc-samples.")
 @click.option("--recipe", type=click.Choice(["nominal", "robust"]), default="nominal", show_default=True,
               help="Training conditions: nominal, or robust (airframe spread, wind gusts, random starts, broadcast "
                    "loss, ground: baselines.ppo.train.ROBUST_ENV_OPTIONS).")
 def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_workers, features, normalize_obs,
                   bc_samples, log_std_init, learning_rate, lr_final_fraction, target_kl, crash_penalty, max_cycles,
-                  checkpoint_every, eval_every, eval_episodes, progress, recipe):
+                  checkpoint_every, eval_every, eval_episodes, progress, recipe, init_from):
     """Train a parameter-shared PPO follower policy (TensorBoard logs, checkpoints, --resume)."""
     from baselines.ppo.train import RECIPES, train
 
@@ -62,11 +65,14 @@ def train_command(scenario, timesteps, seed, out, resume, leader, n_envs, n_work
                    n_workers=n_workers, features=features, normalize_obs=normalize_obs, bc_samples=bc_samples,
                    log_std_init=log_std_init, learning_rate=learning_rate, lr_final_fraction=lr_final_fraction,
                    target_kl=target_kl or None, crash_penalty=crash_penalty, max_cycles=max_cycles,
-                   checkpoint_every=checkpoint_every, eval_every=eval_every, eval_episodes=eval_episodes)
+                   checkpoint_every=checkpoint_every, eval_every=eval_every, eval_episodes=eval_episodes,
+                   init_from=init_from)
     ctx = click.get_current_context()
     for name, value in RECIPES[recipe].items():  # the recipe's values, unless given on the command line
         if name not in options or ctx.get_parameter_source(name) is not ParameterSource.COMMANDLINE:
             options[name] = value
+    if init_from is not None and ctx.get_parameter_source("bc_samples") is not ParameterSource.COMMANDLINE:
+        options["bc_samples"] = 0  # the policy replaces the recipe's behaviour-cloning warm start
     try:
         cfg = TrainConfig(**options)
     except ValueError as exc:

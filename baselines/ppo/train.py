@@ -98,6 +98,9 @@ class TrainConfig:
         checkpoint_every, eval_every: in timesteps; eval_episodes: episodes per evaluation (PD leader unless
             ``leader`` is nmpc).
         threads: torch threads (1 on a shared 2-core machine).
+        init_from: a saved policy (zip or run folder, e.g. of ``formation-env imitate``) whose actor and critic start
+            PPO instead of a fresh initialisation (its ``net_arch`` and ``activation`` replace this config's; its
+            feature set and observation normalisation must match); excludes ``bc_samples``.
         env_options: options of the training env (``formation_env.EnvConfig``: noise, loss, the robustness conditions
             of ``formation_env.disturbances`` ...), also used by the evaluations during training. ``ROBUST_ENV_OPTIONS``
             is the randomised recipe (``formation-env train --recipe robust``).
@@ -139,6 +142,7 @@ class TrainConfig:
     eval_episodes: int = 8
     threads: int = 1
     env_options: dict = field(default_factory=dict)
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("timesteps", "n_envs", "n_workers", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
@@ -154,6 +158,8 @@ class TrainConfig:
             EnvConfig.from_options(self.env_options)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"TrainConfig.env_options: {exc}") from exc
+        if self.init_from is not None and self.bc_samples > 0:
+            raise ValueError("TrainConfig: init_from and bc_samples are two warm starts; give one")
         if self.env_options.get("failure_follower"):
             raise ValueError("TrainConfig.env_options: failure_follower is not supported for training (a failed "
                              "follower's slot cannot reset on its own)")
@@ -466,9 +472,11 @@ def collect_demonstrations(cfg: TrainConfig, n_samples: int, seed: int) -> tuple
 
 
 def behaviour_clone(model: Any, venv: Any, cfg: TrainConfig, seed: int, log=print) -> dict:
-    """Fit the actor mean to PD actions and the critic to the returns (see module docstring)."""
-    import torch
+    """Fit the actor mean to PD actions and the critic to the returns (see module docstring;
+    ``baselines.imitation.bc.fit_policy``)."""
     from stable_baselines3.common.vec_env import VecNormalize
+
+    from baselines.imitation.bc import fit_policy
 
     start = time.time()
     x, y, g = collect_demonstrations(cfg, cfg.bc_samples, seed)
@@ -476,33 +484,52 @@ def behaviour_clone(model: Any, venv: Any, cfg: TrainConfig, seed: int, log=prin
     if isinstance(venv, VecNormalize):
         venv.obs_rms.update(x)
         x = venv.normalize_obs(x)
-    policy = model.policy
-    xt = torch.as_tensor(x, dtype=torch.float32)
-    yt = torch.as_tensor(y, dtype=torch.float32)
-    gt = torch.as_tensor(g, dtype=torch.float32)
-    g_scale = float(gt.std() + 1e-6)
-    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
-    gen = torch.Generator().manual_seed(seed)
-    n = len(xt)
-    for epoch in range(cfg.bc_epochs):
-        perm = torch.randperm(n, generator=gen)
-        total = 0.0
-        for i in range(0, n, 512):
-            idx = perm[i : i + 512]
-            feats = policy.extract_features(xt[idx], policy.pi_features_extractor)
-            mean = policy.action_net(policy.mlp_extractor.forward_actor(feats))
-            value = policy.value_net(policy.mlp_extractor.forward_critic(feats)).squeeze(-1)
-            loss_pi = torch.mean((mean - yt[idx]) ** 2)
-            loss_v = torch.mean(((value - gt[idx]) / g_scale) ** 2)
-            loss = loss_pi + 0.1 * loss_v
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(loss_pi.detach()) * len(idx)
-        if epoch == cfg.bc_epochs - 1 or epoch % 10 == 0:
-            log(f"[bc] epoch {epoch + 1}/{cfg.bc_epochs}: action MSE {total / n:.2e}")
+    fit = fit_policy(model.policy, x, y, g, epochs=cfg.bc_epochs, batch_size=512, learning_rate=1e-3, seed=seed,
+                     value_weight=0.1, log=log)
+    n, total = fit["samples"], fit["action_mse"] * fit["samples"]
     return {"bc_samples": n, "bc_collect_s": collect_s, "bc_total_s": time.time() - start,
             "bc_action_mse": total / n}
+
+
+def _with_init_architecture(cfg: TrainConfig, log=print) -> TrainConfig:
+    """``cfg`` with the ``net_arch`` / ``activation`` of its ``init_from`` policy."""
+    from dataclasses import replace
+
+    from baselines.ppo.policy import read_meta, resolve_path
+
+    saved = read_meta(resolve_path(cfg.init_from)).get("train_config", {})
+    arch, activation = saved.get("net_arch", cfg.net_arch), saved.get("activation", cfg.activation)
+    if list(arch) != list(cfg.net_arch) or activation != cfg.activation:
+        log(f"init_from {cfg.init_from}: net_arch {list(arch)}, activation {activation} (from the policy)")
+    return replace(cfg, net_arch=list(arch), activation=activation)
+
+
+def init_from_policy(model: Any, venv: Any, cfg: TrainConfig, log=print) -> None:
+    """Load the actor and critic of the saved policy ``cfg.init_from`` into ``model`` (and its observation
+    normalisation into ``venv``); ``ValueError`` if the feature set, spaces or normalisation differ."""
+    from stable_baselines3 import PPO
+
+    from baselines.ppo.policy import read_meta, resolve_path
+
+    path = resolve_path(cfg.init_from)
+    meta = read_meta(path)
+    if meta.get("features", "relative") != cfg.features:
+        raise ValueError(f"init_from {path}: features {meta.get('features')!r}, this run {cfg.features!r}")
+    if bool(meta.get("obs_norm")) != cfg.normalize_obs:
+        raise ValueError(f"init_from {path}: observation normalisation {'on' if meta.get('obs_norm') else 'off'}, "
+                         f"this run {'on' if cfg.normalize_obs else 'off'} (--normalize-obs)")
+    source = PPO.load(path, device="cpu")
+    if source.observation_space.shape != model.observation_space.shape:
+        raise ValueError(f"init_from {path}: observations {source.observation_space.shape}, this run's "
+                         f"{model.observation_space.shape}")
+    try:
+        model.policy.load_state_dict(source.policy.state_dict())
+    except RuntimeError as exc:
+        raise ValueError(f"init_from {path}: the policy does not fit this run's network: {exc}") from exc
+    if cfg.normalize_obs:
+        venv.obs_rms.mean = np.asarray(meta["obs_norm"]["mean"])
+        venv.obs_rms.var = np.asarray(meta["obs_norm"]["var"])
+    log(f"initialised the policy from {path}")
 
 
 # ---------------------------------------------------------------------------------------------- training
@@ -531,6 +558,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
         saved = _saved_config(out, ckpt, log)
         saved.timesteps = cfg.timesteps
         cfg = saved
+    elif cfg.init_from is not None:
+        cfg = _with_init_architecture(cfg, log)
     _write_json_atomic(out / "config.json", asdict(cfg))
 
     start_wall = time.time()
@@ -556,6 +585,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
                     max_grad_norm=cfg.max_grad_norm, policy_kwargs=_policy_kwargs(cfg), seed=cfg.seed,
                     device="cpu", verbose=verbose, tensorboard_log=str(out / "tb"))
         bc_stats = behaviour_clone(model, venv, cfg, cfg.seed + 50_000, log=log) if cfg.bc_samples > 0 else {}
+        if cfg.init_from is not None:
+            init_from_policy(model, venv, cfg, log)
     callback = [_callbacks(cfg, out), *(callbacks or [])]
     remaining = cfg.timesteps - model.num_timesteps
     interrupted = False

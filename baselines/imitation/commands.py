@@ -1,0 +1,184 @@
+"""Click commands ``demos`` and ``imitate`` (registered lazily on the ``formation-env`` group by ``baselines.cli``).
+
+``formation-env demos --controller nmpc --scenario paper-2 --conditions nominal,random-start,random-path
+--episodes N --out DIR`` records demonstrations (``baselines.imitation.demos``) and writes their Minari datasets
+(``baselines.imitation.dataset``; skipped with a note when Minari is not installed).
+
+``formation-env imitate --expert nmpc --algorithm bc|dagger --agent follower --out RUN`` distils the expert into an
+SB3 follower policy ``RUN/policy.zip`` (``bc``: from ``--dataset DIR``, a folder of ``formation-env demos``;
+``dagger``: the expert relabels the learner's own states, ``baselines.imitation.dagger``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from baselines.cli_options import check_scenario
+from baselines.imitation.seeds import DAGGER_SEED_BASE, DEMO_SEED_BASE, TRAINING_SEED_LIMIT
+
+
+def _command_line() -> str:
+    return "formation-env " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+@click.command("demos")
+@click.option("--controller", default="nmpc", show_default=True,
+              help="Registered controller flying the followers (baselines.controllers; name or name:PATH).")
+@click.option("--leader", default="nmpc", show_default=True, help="Leading controller flying the leader.")
+@click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
+@click.option("--conditions", default="nominal", show_default=True,
+              help="Comma-separated conditions of the robustness suite (baselines.suite).")
+@click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True, help="Episodes per condition.")
+@click.option("--seed", type=click.IntRange(min=0, max=TRAINING_SEED_LIMIT - 1), default=DEMO_SEED_BASE,
+              show_default=True,
+              help=f"First seed (episode i: seed + i, in every condition); below {TRAINING_SEED_LIMIT}, where the "
+                   "evaluation seeds start.")
+@click.option("--max-cycles", type=click.IntRange(min=1), default=None,
+              help="Episode length (default: the scenario's).")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Output folder (run again to continue an interrupted run).")
+@click.option("--minari/--no-minari", "write_minari", default=True, show_default=True,
+              help="Also write the Minari datasets (the 'demos' extra).")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+def demos_command(controller, leader, scenario, conditions, episodes, seed, max_cycles, out, write_minari, progress):
+    """Record expert demonstrations of every agent (resumable), and their Minari datasets."""
+    from baselines import controllers
+    from baselines.imitation.dataset import minari_missing
+    from baselines.imitation.dataset import write_minari as write
+    from baselines.imitation.demos import DemoConfig, record_demos
+
+    name = controller.split(":")[0]
+    try:
+        controllers.get(name)
+        controllers.get_leader(leader)
+        cfg = DemoConfig(scenario=scenario, controller=controller, leader=leader,
+                         conditions=tuple(c.strip() for c in conditions.split(",") if c.strip()), episodes=episodes,
+                         seed=seed, max_cycles=max_cycles)
+        result = record_demos(cfg, out, progress=progress, log=lambda m: click.echo(m, err=True),
+                              command=_command_line())
+    except (ValueError, RuntimeError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(f"{result.episodes} episodes in {out} ({result.new} new, {result.seconds:.0f} s)")
+    if result.interrupted:
+        raise click.exceptions.Exit(130)
+    if write_minari:
+        problem = minari_missing()
+        if problem is not None:
+            click.echo(f"Minari datasets not written: {problem}", err=True)
+        else:
+            for ident in write(out, log=lambda m: click.echo(m, err=True)):
+                click.echo(f"minari: {ident}")
+            click.echo(f"load with MINARI_DATASETS_PATH={(out / 'minari').resolve()} and minari.load_dataset(ID)")
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+@click.command("imitate")
+@click.option("--expert", default="nmpc", show_default=True, help="Leading controller used as the expert (labels).")
+@click.option("--algorithm", type=click.Choice(["bc", "dagger"]), default="dagger", show_default=True)
+@click.option("--agent", type=click.Choice(["follower"]), default="follower", show_default=True,
+              help="What is distilled (the follower policy, shared by every follower).")
+@click.option("--leader", default="nmpc", show_default=True, help="dagger: leading controller flying the leader.")
+@click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
+@click.option("--conditions", default="nominal,random-start,random-path", show_default=True,
+              help="dagger: conditions of the rollouts; bc: the dataset's conditions to use (default: all of it).")
+@click.option("--dataset", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path),
+              help="bc: a folder of `formation-env demos`.")
+@click.option("--iterations", type=click.IntRange(min=1), default=6, show_default=True, help="dagger: iterations.")
+@click.option("--n-envs", type=click.IntRange(min=1), default=2, show_default=True,
+              help="dagger: formations per condition and iteration (one episode each).")
+@click.option("--beta", type=click.FloatRange(0.0, 1.0), default=0.5, show_default=True,
+              help="dagger: the expert acts with probability beta ** iteration.")
+@click.option("--max-cycles", type=click.IntRange(min=1), default=None, help="dagger: rollout episode length.")
+@click.option("--epochs", type=click.IntRange(min=1), default=20, show_default=True,
+              help="Epochs of each fit (dagger: of each refit on the aggregated data).")
+@click.option("--net-arch", default="128,128", show_default=True, help="Hidden layer sizes of the student.")
+@click.option("--activation", type=click.Choice(["tanh", "relu", "elu"]), default="tanh", show_default=True)
+@click.option("--seed", type=click.IntRange(min=0, max=TRAINING_SEED_LIMIT - 1), default=DAGGER_SEED_BASE,
+              show_default=True, help="dagger: first rollout seed; the seed of the fits.")
+@click.option("--time-budget", type=click.FloatRange(min=0.0, min_open=True), default=None,
+              help="dagger: stop after the iteration that passes this many seconds.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
+def imitate_command(expert, algorithm, agent, leader, scenario, conditions, dataset, iterations, n_envs, beta,
+                    max_cycles, epochs, net_arch, activation, seed, time_budget, out):
+    """Distil an expert (the NMPC) into an SB3 follower policy: behaviour cloning or DAgger; writes RUN/policy.zip."""
+    import torch
+
+    import formation_env
+    from baselines import controllers
+    from baselines.imitation import bc
+    from baselines.imitation.dagger import DaggerConfig, dagger
+    from baselines.imitation.demos import follower_samples, read_config
+    from baselines.ppo.features import FollowerFeatures
+    from baselines.suite import select_conditions
+
+    torch.set_num_threads(1)
+    try:
+        arch = tuple(int(n) for n in net_arch.split(",") if n.strip())
+        if not arch or min(arch) < 1:
+            raise ValueError
+    except ValueError:
+        raise click.BadParameter(f"not a list of positive integers: {net_arch!r}", param_hint="--net-arch") from None
+    try:
+        controllers.get_leader(expert)
+        controllers.get_leader(leader)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from exc
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    first = select_conditions(conditions.split(","))[0]
+    env = formation_env.parallel_env(scenario, max_cycles=max_cycles, **first.env_options)
+    features = FollowerFeatures(env.observation_layout(env.possible_agents[1]), "relative")
+    env.close()
+    model = bc.make_student(features, arch, activation, seed=seed)
+    training: dict = {"algorithm": algorithm, "expert": expert, "agent": agent, "command": _command_line(),
+                      "net_arch": list(arch), "activation": activation}
+    if algorithm == "bc":
+        if dataset is None:
+            raise click.UsageError("--algorithm bc needs --dataset DIR (a folder of `formation-env demos`)")
+        info = read_config(dataset)
+        chosen = None if click.get_current_context().get_parameter_source("conditions").name == "DEFAULT" \
+            else [c.strip() for c in conditions.split(",") if c.strip()]
+        try:
+            x, y = follower_samples(dataset, features, chosen)
+        except ValueError as exc:
+            raise click.ClickException(str(exc)) from exc
+        fit = bc.fit_policy(model.policy, x, y, epochs=epochs, seed=seed, log=lambda m: click.echo(m, err=True),
+                            standardize=True)
+        training.update(dataset=str(dataset), dataset_config=info["config"], samples=len(x), fit=fit,
+                        leader=info["config"]["leader"])
+        leader = info["config"]["leader"]
+    else:
+        cfg = DaggerConfig(scenario=scenario, conditions=tuple(c.strip() for c in conditions.split(",") if c.strip()),
+                           iterations=iterations, n_envs=n_envs, beta=beta, max_cycles=max_cycles, seed=seed,
+                           epochs=epochs, time_budget=time_budget)
+        training.update(config=dict(cfg.__dict__), leader=leader)
+
+        def save(i: int, row: dict) -> None:
+            bc.save_student(model, out / "policy.zip", scenario, leader, "relative", activation,
+                            {**training, "iterations_done": i + 1, "wall_s": time.time() - start})
+
+        try:
+            history = dagger(cfg, model, expert=expert, leader=leader, log=lambda m: click.echo(m, err=True),
+                             on_iteration=save)
+        except KeyboardInterrupt:
+            click.echo(f"interrupted; the policy of the last finished iteration is in {out / 'policy.zip'}", err=True)
+            sys.exit(130)
+        _write_csv(out / "dagger.csv", history)
+        training["history"] = history
+    training["wall_s"] = time.time() - start
+    path = bc.save_student(model, out / "policy.zip", scenario, leader, "relative", activation, training)
+    (out / "imitation.json").write_text(json.dumps(training, indent=1, default=float))
+    click.echo(f"policy: {path} ({training['wall_s']:.0f} s); evaluate with --controllers distilled:{path}")

@@ -1,0 +1,292 @@
+"""Imitation (baselines.imitation): demonstrations and their Minari datasets, DAgger's labels, behaviour cloning, the
+``distilled`` controller and ``train --init-from``."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import formation_env  # noqa: E402
+from baselines import controllers  # noqa: E402
+from baselines.imitation import bc, dagger, demos  # noqa: E402
+from baselines.imitation.agent_env import NUMERIC_INFOS, AgentEnv  # noqa: E402
+from baselines.imitation.seeds import TRAINING_SEED_LIMIT  # noqa: E402
+from baselines.ppo.features import FollowerFeatures  # noqa: E402
+
+HAVE_MINARI = importlib.util.find_spec("minari") is not None and importlib.util.find_spec("h5py") is not None
+needs_minari = pytest.mark.skipif(not HAVE_MINARI, reason="Minari is not installed: pip install "
+                                  "'formation-env[demos]' (minari[hdf5]); CI installs it")
+
+SMALL = demos.DemoConfig(controller="pd", leader="pd", conditions=("nominal", "random-start"), episodes=2,
+                         max_cycles=25)
+
+
+@pytest.fixture(scope="module")
+def small_demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    result = demos.record_demos(SMALL, out, progress=False, log=lambda *_: None)
+    assert result.episodes == 4 and result.new == 4 and not result.interrupted
+    return out
+
+
+# ------------------------------------------------------------------------------------------ demonstrations
+
+
+def test_demo_seeds_stay_below_the_evaluation_seeds():
+    with pytest.raises(ValueError, match="evaluation seeds"):
+        demos.DemoConfig(seed=TRAINING_SEED_LIMIT - 1, episodes=2)
+    with pytest.raises(ValueError, match="evaluation seeds"):
+        dagger.DaggerConfig(seed=TRAINING_SEED_LIMIT - 10_000, iterations=2)
+    with pytest.raises(ValueError, match="unknown condition"):
+        demos.record_demos(demos.DemoConfig(conditions=("nominal", "no-such")), "/nonexistent", progress=False)
+
+
+def test_episode_file_holds_every_agent_as_flown(small_demos):
+    """The per-agent format equals a fresh flight of the same seed, for every agent (bit for bit)."""
+    condition = demos.conditions_of(SMALL)[1]  # random-start
+    env = demos.make_env(SMALL, condition)
+    policies = demos.make_controller(SMALL, env)
+    seed = SMALL.seeds()[1]
+    episode = demos.load_episode(demos.episode_path(small_demos, condition.name, seed))
+    assert str(episode["condition"]) == "random-start" and int(episode["seed"]) == seed
+    obs, infos = env.reset(seed=seed)
+    for p in policies.values():
+        p.reset()
+    parts = {a: demos.agent_steps(episode, a) for a in env.possible_agents}
+    k = 0
+    while env.agents:
+        for a in env.agents:
+            assert np.array_equal(parts[a]["observations"][k], obs[a])
+            assert parts[a]["infos"]["formation_error"][k] == infos[a]["formation_error"]
+        actions = {a: policies[a](obs[a]) for a in env.agents}
+        for a, action in actions.items():
+            assert np.array_equal(parts[a]["actions"][k], action)
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        for a in rewards:
+            assert parts[a]["rewards"][k] == rewards[a]
+            assert parts[a]["terminations"][k] == terms[a] and parts[a]["truncations"][k] == truncs[a]
+        k += 1
+    assert k == SMALL.max_cycles and all(len(p["actions"]) == k for p in parts.values())
+
+
+def test_demos_resume_after_an_interruption_and_refuse_another_config(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = demos.record_episode
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(demos, "record_episode", interrupted)
+    first = demos.record_demos(SMALL, tmp_path, progress=False, log=lambda *_: None)
+    assert first.interrupted and first.new == 2 and first.episodes == 2
+    monkeypatch.setattr(demos, "record_episode", real)
+    second = demos.record_demos(SMALL, tmp_path, progress=False, log=lambda *_: None)
+    assert not second.interrupted and second.new == 2 and second.episodes == 4
+    assert len(demos.episode_files(tmp_path)) == 4
+    info = demos.read_config(tmp_path)
+    assert info["seeds"] == SMALL.seeds() and info["conditions"]["random-start"]["random_start"] is True
+    assert info["version"]["formation_env"] and info["config"]["controller"] == "pd"
+    with pytest.raises(ValueError, match="another configuration"):
+        demos.record_demos(demos.DemoConfig(controller="pd", leader="pd", episodes=3, max_cycles=25), tmp_path,
+                           progress=False, log=lambda *_: None)
+
+
+def test_nmpc_demos_record_the_solver_stats(tmp_path):
+    pytest.importorskip("casadi")
+    cfg = demos.DemoConfig(controller="nmpc", leader="nmpc", episodes=1, max_cycles=3)
+    demos.record_demos(cfg, tmp_path, progress=False, log=lambda *_: None)
+    episode = demos.load_episode(demos.episode_files(tmp_path)[0])
+    for agent in ("leader", "follower_1"):
+        stats = demos.agent_steps(episode, agent)["stats"]
+        assert stats["solve_time"].shape == (3,) and np.all(stats["solve_time"] > 0)
+        assert stats["status"].dtype.kind == "U" and stats["iterations"].dtype == np.float64
+
+
+@needs_minari
+def test_minari_dataset_read_back_with_minari_equals_the_flown_episodes(small_demos):
+    """minari.load_dataset gives, for every follower and seed, the single-follower env's episode bit for bit (the env
+    rebuilt by the dataset's own recover_environment)."""
+    from baselines.imitation import dataset
+
+    ids = dataset.write_minari(small_demos, log=lambda *_: None)
+    assert len(ids) == 4
+    ident = dataset.dataset_id("paper-2", "random-start", "pd", "follower")
+    data = dataset.load(small_demos, ident)
+    assert data.total_episodes == 2 * SMALL.episodes and data.total_steps == 2 * SMALL.episodes * SMALL.max_cycles
+    meta = json.loads(data.storage.metadata["formation_env"])
+    assert meta["config"]["seed"] == SMALL.seed and meta["conditions"]["random-start"]["random_start"] is True
+    episodes = list(data.iterate_episodes())
+    for ep in episodes:
+        index = int(ep.infos["agent_index"][0])
+        env = AgentEnv("paper-2", agent=f"follower_{index}", controller="pd", leader="pd",
+                       env_options={"ground": True, "random_start": True}, max_cycles=SMALL.max_cycles)
+        seed = SMALL.seeds()[ep.id // 2]
+        obs, info = env.reset(seed=seed)
+        rows = [obs]
+        infos = [info]
+        actions, rewards, terms, truncs = [], [], [], []
+        done = False
+        while not done:
+            action = env.expert_action()
+            obs, r, te, tr, info = env.step(action)
+            rows.append(obs)
+            infos.append(info)
+            actions.append(action)
+            rewards.append(r)
+            terms.append(te)
+            truncs.append(tr)
+            done = te or tr
+        assert ep.observations.dtype == np.float32 and ep.observations.tobytes() == np.stack(rows).tobytes()
+        assert ep.actions.tobytes() == np.stack(actions).tobytes()
+        assert ep.rewards.tobytes() == np.asarray(rewards, np.float64).tobytes()
+        assert np.array_equal(ep.terminations, terms) and np.array_equal(ep.truncations, truncs)
+        for key in NUMERIC_INFOS:
+            assert ep.infos[key].tobytes() == np.asarray([i[key] for i in infos]).tobytes(), key
+    recovered = data.recover_environment()
+    assert recovered.unwrapped.agent == "follower_1" and recovered.unwrapped.env.config.random_start
+    first, _ = recovered.reset(seed=SMALL.seeds()[0])
+    assert np.array_equal(first, episodes[0].observations[0])
+    leader = dataset.load(small_demos, dataset.dataset_id("paper-2", "nominal", "pd", "leader"))
+    assert leader.total_episodes == SMALL.episodes and leader.spec.observation_space.shape == (92,)
+
+
+# ------------------------------------------------------------------------------------------ DAgger
+
+
+def _toy_expert(env):
+    """Followers: a fixed nonlinear function of their own observation (stateless); leader: hover."""
+    w = np.linspace(-1.0, 1.0, 35 * 4).reshape(35, 4)
+
+    def follower(obs):
+        return (0.05 * np.tanh(np.nan_to_num(np.asarray(obs, np.float64)) @ w)).astype(np.float32)
+
+    return {a: (controllers.HoverPolicy() if a == "leader" else follower) for a in env.possible_agents}
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
+def test_dagger_labels_are_the_experts_actions_on_the_learners_states(beta):
+    venv = formation_env.vector_env("paper-2", 2, max_cycles=30)
+    single = formation_env.parallel_env("paper-2", max_cycles=30)
+    features = FollowerFeatures(single.observation_layout("follower_1"))
+
+    def student(x):
+        return 0.03 * np.tanh(x[:, :4])  # a learner unlike the expert
+
+    ro = dagger.rollout(venv, single, student, _toy_expert, "hover", features, beta, seed=300_000,
+                        rng=np.random.default_rng(0))
+    expert = _toy_expert(single)["follower_1"]
+    assert np.array_equal(ro.steps, [30, 30]) and not ro.termination.any()  # time limit: one whole episode each
+    assert len(ro.y) == 2 * 2 * 30
+    assert np.array_equal(ro.y, np.stack([expert(o) for o in ro.obs]))  # label = expert(observation seen)
+    assert np.array_equal(ro.x, features(ro.obs))
+    mine = np.clip(student(ro.x), -1, 1).astype(np.float32)
+    assert np.array_equal(ro.executed[ro.expert_acted], ro.y[ro.expert_acted])
+    assert np.array_equal(ro.executed[~ro.expert_acted], mine[~ro.expert_acted])
+    assert ro.expert_acted.all() if beta == 1.0 else (not ro.expert_acted.any() if beta == 0.0 else
+                                                      0.3 < ro.expert_acted.mean() < 0.7)
+    # the states are the ones the executed actions lead to: replay them in a fresh env
+    replay = formation_env.vector_env("paper-2", 2, max_cycles=30)
+    obs, _ = replay.reset(seed=300_000)
+    steps = len(ro.y) // 4
+    for k in range(steps):
+        rows = slice(4 * k, 4 * k + 4)
+        assert np.array_equal(obs["followers"].reshape(-1, 35), ro.obs[rows])
+        obs, *_ = replay.step({"leader": np.zeros((2, 4), np.float32),
+                               "followers": ro.executed[rows].reshape(2, 2, 4)})
+
+
+# ------------------------------------------------------------------------------------------ behaviour cloning
+
+
+def _closed_loop_error(policies, steps=150, seed=7):
+    env = formation_env.parallel_env("paper-2", max_cycles=steps)
+    obs, infos = env.reset(seed=seed)
+    for p in policies.values():
+        getattr(p, "reset", lambda: None)()
+    errors = []
+    while env.agents:
+        obs, _, _, _, infos = env.step({a: policies[a](obs[a]) for a in env.agents})
+        errors.append([infos[f]["formation_error"] for f in ("follower_1", "follower_2")])
+    return float(np.mean(errors))
+
+
+@pytest.fixture(scope="module")
+def bc_data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bc")
+    cfg = demos.DemoConfig(controller="pd", leader="pd", conditions=("nominal",), episodes=4, max_cycles=150)
+    demos.record_demos(cfg, out, progress=False, log=lambda *_: None)
+    env = formation_env.parallel_env("paper-2")
+    features = FollowerFeatures(env.observation_layout("follower_1"))
+    x, y = demos.follower_samples(out, features)
+    return features, x, y
+
+
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_bc_beats_hover_on_the_loss_and_in_closed_loop(bc_data, tmp_path, shuffled):
+    """Fitted on 3 PD episodes, tested on a 4th: below the hover policy's loss and its closed-loop error, by far;
+    with the labels shuffled across samples it is not (so the test fails on a fit that ignores the states)."""
+    features, x, y = bc_data
+    n_train = 3 * 2 * 150
+    xt, yt, xv, yv = x[:n_train], y[:n_train], x[n_train:], y[n_train:]
+    if shuffled:
+        yt = yt[np.random.default_rng(0).permutation(len(yt))]
+    model = bc.make_student(features, (64, 64), seed=0)
+    bc.fit_policy(model.policy, xt, yt, epochs=60, batch_size=128, seed=0, log=None, standardize=True)
+    actor = bc.numpy_actor(model)
+    loss, hover = bc.imitation_loss(actor, xv, yv), float(np.mean(yv ** 2))
+    path = bc.save_student(model, tmp_path / "student.zip", "paper-2", "pd", "relative", "tanh", {"test": True})
+    env = formation_env.parallel_env("paper-2")
+    student = _closed_loop_error(controllers.make_policies("distilled", env, str(path), leader="pd"))
+    hovering = _closed_loop_error(controllers.make_policies("hover", env, leader="pd"))
+    if shuffled:
+        assert not (loss < 0.5 * hover and student < 0.5 * hovering), (loss, hover, student, hovering)
+    else:
+        assert loss < 0.25 * hover, (loss, hover)
+        assert student < 0.5 * hovering, (student, hovering)
+
+
+def test_fit_policy_rejects_bad_input(bc_data):
+    features, x, y = bc_data
+    model = bc.make_student(features, (8,), seed=0)
+    with pytest.raises(ValueError, match="features"):
+        bc.fit_policy(model.policy, x, y[:-1], log=None)
+    with pytest.raises(ValueError, match="returns"):
+        bc.fit_policy(model.policy, x, y, returns=np.zeros(3), log=None)
+
+
+# ------------------------------------------------------------------------------------------ registry, fine-tuning
+
+
+def test_distilled_controller_and_train_init_from(bc_data, tmp_path):
+    from baselines.ppo.train import TrainConfig, train
+
+    features, x, y = bc_data
+    model = bc.make_student(features, (32, 16), seed=1)
+    bc.fit_policy(model.policy, x, y, epochs=2, log=None)
+    path = bc.save_student(model, tmp_path / "student.zip", "paper-2", "pd", "relative", "tanh", {"test": True})
+    env = formation_env.parallel_env("paper-2")
+    policies = controllers.make_policies("distilled", env, str(path), leader="pd")
+    obs, _ = env.reset(seed=0)
+    expected = np.clip(bc.numpy_actor(model)(features(obs["follower_1"])), -1, 1).astype(np.float32)
+    assert np.array_equal(policies["follower_1"](obs["follower_1"]), expected)
+    cfg = TrainConfig(timesteps=256, n_envs=1, n_steps=128, batch_size=128, n_epochs=1, max_cycles=40,
+                      checkpoint_every=100_000, eval_every=100_000, eval_episodes=1, init_from=str(path))
+    logs: list[str] = []
+    out = train(cfg, tmp_path / "ft", progress_bar=False, log=logs.append)
+    saved = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert saved["net_arch"] == [32, 16] and saved["init_from"] == str(path)
+    assert any("initialised the policy from" in m for m in logs)
+    from stable_baselines3 import PPO
+
+    tuned = PPO.load(out, device="cpu")
+    assert [p.shape for p in tuned.policy.parameters()] == [p.shape for p in model.policy.parameters()]
+    with pytest.raises(ValueError, match="two warm starts"):
+        TrainConfig(init_from=str(path), bc_samples=10)
