@@ -207,7 +207,7 @@ def test_dagger_labels_are_the_experts_actions_on_the_learners_states(beta):
 
 
 def _closed_loop_error(policies, steps=150, seed=7):
-    env = formation_env.parallel_env("paper-2", max_cycles=steps)
+    env = formation_env.parallel_env("paper-2", max_cycles=steps, random_start=True)
     obs, infos = env.reset(seed=seed)
     for p in policies.values():
         getattr(p, "reset", lambda: None)()
@@ -221,7 +221,8 @@ def _closed_loop_error(policies, steps=150, seed=7):
 @pytest.fixture(scope="module")
 def bc_data(tmp_path_factory):
     out = tmp_path_factory.mktemp("bc")
-    cfg = demos.DemoConfig(controller="pd", leader="pd", conditions=("nominal",), episodes=4, max_cycles=150)
+    # random starts: the PD followers' actions vary (near the nominal start they stay within ~0.005 of hover)
+    cfg = demos.DemoConfig(controller="pd", leader="pd", conditions=("random-start",), episodes=4, max_cycles=150)
     demos.record_demos(cfg, out, progress=False, log=lambda *_: None)
     env = formation_env.parallel_env("paper-2")
     features = FollowerFeatures(env.observation_layout("follower_1"))
@@ -231,7 +232,8 @@ def bc_data(tmp_path_factory):
 
 @pytest.mark.parametrize("shuffled", [False, True])
 def test_bc_beats_hover_on_the_loss_and_in_closed_loop(bc_data, tmp_path, shuffled):
-    """Fitted on 3 PD episodes, tested on a 4th: below the hover policy's loss and its closed-loop error, by far;
+    """Fitted on 3 PD episodes (random starts), tested on a 4th: below half the hover policy's loss and its
+    closed-loop formation error (another random start);
     with the labels shuffled across samples it is not (so the test fails on a fit that ignores the states)."""
     features, x, y = bc_data
     n_train = 3 * 2 * 150
@@ -239,7 +241,7 @@ def test_bc_beats_hover_on_the_loss_and_in_closed_loop(bc_data, tmp_path, shuffl
     if shuffled:
         yt = yt[np.random.default_rng(0).permutation(len(yt))]
     model = bc.make_student(features, (64, 64), seed=0)
-    bc.fit_policy(model.policy, xt, yt, epochs=60, batch_size=128, seed=0, log=None, standardize=True)
+    bc.fit_policy(model.policy, xt, yt, epochs=60, batch_size=128, seed=0, log=None)
     actor = bc.numpy_actor(model)
     loss, hover = bc.imitation_loss(actor, xv, yv), float(np.mean(yv ** 2))
     path = bc.save_student(model, tmp_path / "student.zip", "paper-2", "pd", "relative", "tanh", {"test": True})
@@ -249,13 +251,18 @@ def test_bc_beats_hover_on_the_loss_and_in_closed_loop(bc_data, tmp_path, shuffl
     if shuffled:
         assert not (loss < 0.5 * hover and student < 0.5 * hovering), (loss, hover, student, hovering)
     else:
-        assert loss < 0.25 * hover, (loss, hover)
+        assert loss < 0.5 * hover, (loss, hover)
         assert student < 0.5 * hovering, (student, hovering)
 
 
 def test_fit_policy_rejects_bad_input(bc_data):
     features, x, y = bc_data
     model = bc.make_student(features, (8,), seed=0)
+    before = bc.numpy_actor(model)(x[:50])
+    bc.fit_policy(model.policy, x, y, epochs=1, learning_rate=0.0, log=None, standardize=True)
+    np.testing.assert_allclose(bc.numpy_actor(model)(x[:50]), before, rtol=0, atol=1e-6)  # folded back exactly
+    bc.fit_policy(model.policy, x, y, epochs=3, log=None, standardize=True)
+    assert bc.imitation_loss(bc.numpy_actor(model), x, y) < float(np.mean(y ** 2))
     with pytest.raises(ValueError, match="features"):
         bc.fit_policy(model.policy, x, y[:-1], log=None)
     with pytest.raises(ValueError, match="returns"):
