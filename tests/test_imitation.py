@@ -297,3 +297,18 @@ def test_distilled_controller_and_train_init_from(bc_data, tmp_path):
     assert [p.shape for p in tuned.policy.parameters()] == [p.shape for p in model.policy.parameters()]
     with pytest.raises(ValueError, match="two warm starts"):
         TrainConfig(init_from=str(path), bc_samples=10)
+
+
+def test_dagger_aggregates_every_iteration_and_refits(tmp_path):
+    features = FollowerFeatures(formation_env.parallel_env("paper-2").observation_layout("follower_1"))
+    model = bc.make_student(features, (16,), seed=0)
+    cfg = dagger.DaggerConfig(conditions=("nominal",), iterations=2, n_envs=2, max_cycles=10, epochs=1, min_updates=5,
+                              batch_size=16)
+    history = dagger.dagger(cfg, model, expert=_toy_expert, leader="hover", log=lambda *_: None,
+                            data_path=tmp_path / "data.npz")
+    assert [h["beta"] for h in history] == [1.0, 0.5]
+    assert [h["samples"] for h in history] == [40, 80] and history[0]["epochs"] == 2  # 3 minibatches, >= 5 steps
+    with np.load(tmp_path / "data.npz") as data:
+        x, y = data["x"], data["y"]
+    assert x.shape == (80, features.size)
+    assert np.abs(y).max() > 0 and np.all(np.abs(y) <= 0.05)  # the toy expert's labels (0.05 tanh)

@@ -172,7 +172,7 @@ def imitate_command(expert, algorithm, agent, leader, scenario, conditions, data
 
         try:
             history = dagger(cfg, model, expert=expert, leader=leader, log=lambda m: click.echo(m, err=True),
-                             on_iteration=save)
+                             on_iteration=save, data_path=out / "dagger_data.npz")
         except KeyboardInterrupt:
             click.echo(f"interrupted; the policy of the last finished iteration is in {out / 'policy.zip'}", err=True)
             sys.exit(130)

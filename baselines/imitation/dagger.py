@@ -24,6 +24,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,7 +48,9 @@ class DaggerConfig:
         beta: the expert's share decays as ``beta ** i`` (0: the student flies from iteration 1 on).
         max_cycles: rollout episode length in steps (None: the scenario's).
         seed: first rollout seed (see the module docstring) and the seed of the fits and the mixing draws.
-        epochs: epochs of each refit over the aggregated data.
+        epochs: epochs of each refit over the aggregated data, at least enough for ``min_updates`` minibatch steps.
+        min_updates: fewest gradient steps of a refit (a first iteration of 10k samples is 20 minibatches an epoch:
+            15 epochs of it left the student near the hover policy, flipping in 14 steps).
         batch_size, learning_rate: of the fits (Adam).
         time_budget: [s] stop after the iteration that passes this wall time (None: no limit).
     """
@@ -60,12 +63,13 @@ class DaggerConfig:
     max_cycles: int | None = None
     seed: int = DAGGER_SEED_BASE
     epochs: int = 20
+    min_updates: int = 3000
     batch_size: int = 512
     learning_rate: float = 1e-3
     time_budget: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "n_envs", "epochs", "batch_size"):
+        for name in ("iterations", "n_envs", "epochs", "batch_size", "min_updates"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"DaggerConfig.{name} must be an integer >= 1, got {value!r}")
@@ -173,8 +177,11 @@ def rollout(venv: Any, single: Any, student: Callable[[np.ndarray], np.ndarray],
 
 def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", leader: str | PolicyFactory = "nmpc",
            features: str = "relative", log: Callable[[str], None] = print,
-           on_iteration: Callable[[int, dict], None] | None = None) -> list[dict]:
+           on_iteration: Callable[[int, dict], None] | None = None, data_path: str | Path | None = None) -> list[dict]:
     """Run DAgger on ``model`` (an SB3 model from ``bc.make_student``; its actor is refitted in place).
+
+    ``data_path``: the aggregated data (features ``x``, expert labels ``y``) is saved there after every iteration
+    (``.npz``, atomically), so a policy can be refitted on it without flying again.
 
     Returns one dict per iteration (samples, the student's imitation loss on the new states before the refit, the
     fit's action MSE, crashes, wall time); ``on_iteration(i, row)`` is called after each (e.g. to save the policy).
@@ -207,10 +214,15 @@ def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", 
             data_x.append(x)
             data_y.append(y)
             rollout_s = time.time() - it_start
-            fit = fit_policy(model.policy, np.concatenate(data_x), np.concatenate(data_y), epochs=cfg.epochs,
+            all_x, all_y = np.concatenate(data_x), np.concatenate(data_y)
+            epochs = max(cfg.epochs, -(-cfg.min_updates // -(-len(all_x) // cfg.batch_size)))
+            if data_path is not None:
+                save_data(data_path, all_x, all_y)
+            fit = fit_policy(model.policy, all_x, all_y, epochs=epochs,
                              batch_size=cfg.batch_size, learning_rate=cfg.learning_rate, seed=cfg.seed + i, log=None,
                              standardize=True)
-            row = {"iteration": i, "beta": beta, "new_samples": len(x), "samples": int(sum(len(a) for a in data_x)),
+            row = {"iteration": i, "beta": beta, "epochs": epochs, "new_samples": len(x),
+                   "samples": int(sum(len(a) for a in data_x)),
                    "episodes": len(envs) * cfg.n_envs, "crashes": crashes, "steps": steps,
                    "student_loss_on_new_states": on_policy, "fit_action_mse": fit["action_mse"],
                    "rollout_s": rollout_s, "fit_s": time.time() - it_start - rollout_s,
@@ -233,3 +245,14 @@ def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", 
 
 def config_dict(cfg: DaggerConfig) -> dict:
     return asdict(cfg)
+
+
+def save_data(path: str | Path, x: np.ndarray, y: np.ndarray) -> Path:
+    """The aggregated DAgger data as ``.npz`` (``x``: features, ``y``: expert labels), written atomically."""
+    import io
+
+    from baselines.ppo.policy import write_atomic
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, x=x, y=y)
+    return write_atomic(Path(path), buffer.getvalue())
