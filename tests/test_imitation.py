@@ -20,7 +20,7 @@ from baselines.ppo.features import FollowerFeatures  # noqa: E402
 
 HAVE_MINARI = importlib.util.find_spec("minari") is not None and importlib.util.find_spec("h5py") is not None
 needs_minari = pytest.mark.skipif(not HAVE_MINARI, reason="Minari is not installed: pip install "
-                                  "'formation-env[demos]' (minari[hdf5]); CI installs it")
+                                  "'formation-env[demos]' (minari[hdf5]); CI runs it with the demos extra")
 
 SMALL = demos.DemoConfig(controller="pd", leader="pd", conditions=("nominal", "random-start"), episodes=2,
                          max_cycles=25)
