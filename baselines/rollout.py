@@ -115,7 +115,7 @@ def run_episode(
 
     def record(obs, infos) -> None:
         for a in agents[1:]:  # a failed follower leaves the team (and then the dicts)
-            in_team[a] = in_team[a] and a in infos and infos[a]["termination_reason"] != "failed"
+            in_team[a] = in_team[a] and a in infos and str(infos[a]["termination_reason"]) != "failed"
         infos = {a: (infos[a] if in_team[a] else nan_info) for a in agents}
         rec["active"].append([in_team[a] for a in agents[1:]])
         positions = base.positions()

@@ -30,9 +30,15 @@ from typing import Any
 import numba
 import numpy as np
 
-from formation_env.validation import check_bool, check_int, check_real
+from formation_env.validation import check_bool, check_int, check_real, check_vector
 
 MAX_AIRFRAME_SPREAD = 0.5
+MAX_WIND_FORCE = 100.0
+"""Largest wind force per axis and largest gust standard deviation [N]: 15 times the weight of the nominal 0.68 kg
+quad (6.7 N), about the drag of a 70 m/s (category-5 hurricane) wind on a 0.1 m^2 frame. No quad flies in it; above
+it a value is a mistake (1e300 N gave inf observations on the first step)."""
+MAX_MOTOR_LAG = 10.0
+"""Largest motor time constant [s]: rotors respond in 0.01-0.1 s; 10 s is 200 control periods of 0.05 s."""
 
 
 @dataclass(frozen=True)
@@ -56,9 +62,11 @@ class Disturbances:
         checked = {
             "mass_scale": check_real("option mass_scale", self.mass_scale, 0.1, 10.0),
             "airframe_spread": check_real("option airframe_spread", self.airframe_spread, 0.0, MAX_AIRFRAME_SPREAD),
-            "wind_gust_std": check_real("option wind_gust_std", self.wind_gust_std, low=0.0),
+            "wind_gust_std": check_real("option wind_gust_std", self.wind_gust_std, 0.0, MAX_WIND_FORCE,
+                                        why="disturbances.MAX_WIND_FORCE"),
             "wind_gust_tau": check_real("option wind_gust_tau", self.wind_gust_tau, low=0.0, low_open=True),
-            "motor_lag": check_real("option motor_lag", self.motor_lag, low=0.0),
+            "motor_lag": check_real("option motor_lag", self.motor_lag, 0.0, MAX_MOTOR_LAG,
+                                    why="disturbances.MAX_MOTOR_LAG"),
             "thrust_loss": check_real("option thrust_loss", self.thrust_loss, 0.0, 1.0, high_open=True),
             "thrust_loss_follower": check_int("option thrust_loss_follower", self.thrust_loss_follower, minimum=1),
             "thrust_loss_time": check_real("option thrust_loss_time", self.thrust_loss_time, low=0.0),
@@ -66,10 +74,8 @@ class Disturbances:
             "failure_time": check_real("option failure_time", self.failure_time, low=0.0),
         }
         checked["airframe_leader"] = check_bool("option airframe_leader", self.airframe_leader)
-        force = self.wind_force
-        if isinstance(force, (str, bytes)) or np.ndim(force) != 1 or len(force) != 3:
-            raise ValueError(f"option wind_force must be 3 numbers [N] (x, y, z), got {force!r}")
-        checked["wind_force"] = tuple(check_real(f"option wind_force[{i}]", f) for i, f in enumerate(force))
+        checked["wind_force"] = check_vector("option wind_force", self.wind_force, 3, MAX_WIND_FORCE, "N",
+                                             why="disturbances.MAX_WIND_FORCE")
         for name, value in checked.items():
             object.__setattr__(self, name, value)
 

@@ -62,8 +62,8 @@ from formation_env import dynamics
 from formation_env.config import EnvConfig
 from formation_env.observations import ObservationLayout
 from formation_env.scenarios import Scenario, make_scenario
-from formation_env.termination import FAILED_CODE, STATE_BOUNDS, TERMINATION_CODES
-from formation_env.validation import check_int
+from formation_env.termination import FAILED_CODE, STATE_BOUNDS, TERMINATION_CODES, start_problem
+from formation_env.validation import check_seed, check_steps
 from formation_env.world import FormationWorld
 
 LEADER = "leader"
@@ -89,8 +89,7 @@ class FormationParallelEnv(ParallelEnv):
     ) -> None:
         self.config = EnvConfig.from_options(options)
         self.scenario = make_scenario(scenario)
-        self.max_cycles = check_int("max_cycles", self.scenario.max_cycles if max_cycles is None else max_cycles,
-                                    minimum=1)
+        self.max_cycles = check_steps("max_cycles", self.scenario.max_cycles if max_cycles is None else max_cycles)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -172,6 +171,7 @@ class FormationParallelEnv(ParallelEnv):
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(f"reset options must be a dict such as {{'initial_states': array}} or None, got "
                             f"{type(options).__name__} {options!r}")
+        seed = check_seed("reset seed", seed)
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
         if unknown:  # a warning, not an error: PettingZoo's own api tests pass arbitrary reset options
@@ -316,6 +316,10 @@ class FormationParallelEnv(ParallelEnv):
             agent = self.possible_agents[int(np.argmax(np.abs(norms - 1.0)))]
             raise ValueError(f"reset option initial_states: quaternion of {agent!r} is not unit (norm {norms})")
         states[:, dynamics.QUAT] /= norms[:, None]
+        problem = start_problem(states, self.possible_agents, self._world._cos_max_tilt,
+                                self.scenario.collision_distance, self.config.ground)
+        if problem is not None:
+            raise ValueError(f"reset option initial_states: {problem}")
         return states
 
     # ------------------------------------------------------------------ global state, rendering

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from formation_env.dynamics import OMEGA, POS, QUAT, STATE_DIM, VEL
-from formation_env.termination import min_pair_distance
-from formation_env.validation import check_int, check_real
+from formation_env.termination import POSITION_BOUND, VELOCITY_BOUND, min_pair_distance
+from formation_env.validation import check_int, check_real, check_vector
 
 if TYPE_CHECKING:
     from formation_env.scenarios import Scenario
@@ -65,11 +65,13 @@ class RandomStart:
     Attributes:
         max_yaw_deg: [deg], in [0, 180].
         max_tilt_deg: [deg], in [0, 60) (60 deg is the default flip limit).
-        max_speed: [m/s] (v_max of eq. 3 is 0.1 m/s: a start above it must first be braked).
-        max_displacement: [m].
+        max_speed: [m/s], at most ``termination.VELOCITY_BOUND`` (v_max of eq. 3 is 0.1 m/s: a start above it must
+            first be braked).
+        max_displacement: [m], at most ``termination.POSITION_BOUND``.
         radius_fraction: in (0, 1].
-        min_pair_distance: [m].
-        leader_position: [m]; 2 m up (the paper's start is at 1 m), so that with the option ``ground`` a follower
+        min_pair_distance: [m], at most ``termination.POSITION_BOUND``.
+        leader_position: [m], each component within +-``termination.POSITION_BOUND`` (the bounds of
+            ``initial_states``); 2 m up (the paper's start is at 1 m), so that with the option ``ground`` a follower
             displaced 0.5 m down and starting at 0.3 m/s downwards still has 1.5 m to recover in.
         max_tries: rejection-sampling budget of the positions (ValueError beyond it).
     """
@@ -86,13 +88,16 @@ class RandomStart:
     def __post_init__(self) -> None:
         check_real("RandomStart.max_yaw_deg", self.max_yaw_deg, 0.0, 180.0)
         check_real("RandomStart.max_tilt_deg", self.max_tilt_deg, 0.0, 60.0, high_open=True)
-        check_real("RandomStart.max_speed", self.max_speed, low=0.0)
-        check_real("RandomStart.max_displacement", self.max_displacement, low=0.0)
+        check_real("RandomStart.max_speed", self.max_speed, 0.0, VELOCITY_BOUND, why="termination.VELOCITY_BOUND")
+        check_real("RandomStart.max_displacement", self.max_displacement, 0.0, POSITION_BOUND,
+                   why="termination.POSITION_BOUND")
         check_real("RandomStart.radius_fraction", self.radius_fraction, 0.0, 1.0, low_open=True)
-        check_real("RandomStart.min_pair_distance", self.min_pair_distance, low=0.0)
-        check_int("RandomStart.max_tries", self.max_tries, minimum=1)
-        if np.shape(self.leader_position) != (3,) or not np.all(np.isfinite(self.leader_position)):
-            raise ValueError(f"RandomStart.leader_position must be 3 finite numbers [m], got {self.leader_position!r}")
+        check_real("RandomStart.min_pair_distance", self.min_pair_distance, 0.0, POSITION_BOUND,
+                   why="termination.POSITION_BOUND")
+        check_int("RandomStart.max_tries", self.max_tries, minimum=1, maximum=10**7)
+        object.__setattr__(self, "leader_position", check_vector(
+            "RandomStart.leader_position", self.leader_position, 3, POSITION_BOUND, "m",
+            why="termination.POSITION_BOUND"))
 
     def __call__(self, scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
         n = scenario.n_followers + 1

@@ -28,8 +28,8 @@ import numba
 import numpy as np
 
 from formation_env.dynamics import STATE_DIM, QuadrotorParams
-from formation_env.termination import min_pair_distance
-from formation_env.validation import check_int, check_real
+from formation_env.termination import POSITION_BOUND, min_pair_distance
+from formation_env.validation import check_int, check_real, check_vector
 
 ReferenceVelocityFn = Callable[[np.ndarray], np.ndarray]
 
@@ -91,9 +91,12 @@ class DisplacedStart:
     """Default start: all quads level and at rest, followers displaced from their slots (seeded).
 
     Attributes:
-        leader_position: leader start [m].
-        max_displacement: radius of the horizontal disc a follower's offset from its slot is drawn from [m].
-        min_pair_distance: minimum distance between any two quads at the start [m].
+        leader_position: leader start [m], each component within +-``termination.POSITION_BOUND`` (the bounds of
+            ``initial_states``).
+        max_displacement: radius of the horizontal disc a follower's offset from its slot is drawn from [m], at
+            most ``termination.POSITION_BOUND``.
+        min_pair_distance: minimum distance between any two quads at the start [m], at most
+            ``termination.POSITION_BOUND``.
         max_tries: rejection-sampling budget before giving up with a ValueError.
     """
 
@@ -101,6 +104,16 @@ class DisplacedStart:
     max_displacement: float = 0.25
     min_pair_distance: float = 0.5
     max_tries: int = 1000
+
+    def __post_init__(self) -> None:
+        why = "termination.POSITION_BOUND"
+        object.__setattr__(self, "leader_position", check_vector("DisplacedStart.leader_position",
+                                                                 self.leader_position, 3, POSITION_BOUND, "m", why))
+        for name in ("max_displacement", "min_pair_distance"):
+            object.__setattr__(self, name, check_real(f"DisplacedStart.{name}", getattr(self, name), 0.0,
+                                                      POSITION_BOUND, why=why))
+        object.__setattr__(self, "max_tries", check_int("DisplacedStart.max_tries", self.max_tries, minimum=1,
+                                                        maximum=10**7))
 
     def __call__(self, scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
         return self.sample_many(scenario, [rng])[0]

@@ -22,6 +22,12 @@ import numpy as np
 from formation_env.dynamics import _rotation_row
 from formation_env.validation import check_real
 
+MAX_RANGE_NOISE_STD = 10.0
+"""Largest range-noise standard deviation [m]: above six times the sensing radius of the built-in scenarios (1.5 m),
+where a range reading carries no information."""
+MAX_BEARING_NOISE_STD = np.pi
+"""Largest bearing-noise standard deviation: a perturbation of pi on a unit vector already makes the renormalised
+bearing nearly uniform on the sphere."""
 
 @dataclass(frozen=True)
 class SensingNoise:
@@ -37,9 +43,11 @@ class SensingNoise:
     bearing_std: float = 0.0
 
     def __post_init__(self) -> None:
-        for name, option in (("range_std", "range_noise_std"), ("bearing_std", "bearing_noise_std")):
+        for name, option, high, bound in (("range_std", "range_noise_std", MAX_RANGE_NOISE_STD, "MAX_RANGE_NOISE_STD"),
+                                          ("bearing_std", "bearing_noise_std", MAX_BEARING_NOISE_STD,
+                                           "MAX_BEARING_NOISE_STD")):
             object.__setattr__(self, name, check_real(f"option {option} (SensingNoise.{name})", getattr(self, name),
-                                                      low=0.0))
+                                                      0.0, high, why=f"sensing.{bound}"))
 
     @property
     def enabled(self) -> bool:

@@ -83,12 +83,19 @@ def min_pair_distance(positions: np.ndarray) -> float:
 class TerminationCode(int):
     """``info["termination_reason"]``: an int (numeric for TorchRL / RLlib / numpy) that prints as its name.
 
-    ``format(code)`` / ``str(code)`` give the name (``f"{code:9s}"`` pads it, ``f"{code:d}"`` gives the number), and
-    it compares equal to its name as well as to its number, so code written against the former string reasons keeps
-    working. ``bool(code)`` is False only for 0 (not terminated).
+    ``format(code)`` / ``str(code)`` / ``code.name`` give the name (``f"{code:9s}"`` pads it, ``f"{code:d}"`` gives
+    the number). It is an ``int`` in every other respect: equality and hash are the number's, so ``code == 2``,
+    ``2 in {code}`` and ``{code: ...}[2]`` agree. It does not compare equal to its name (no hash can agree with both
+    an int's and a string's equality): compare ``code.name == "collision"``, ``str(code) == "collision"`` or
+    ``code == COLLISION_CODE``. ``bool(code)`` is False only for 0 (not terminated).
     """
 
     __slots__ = ()
+
+    @property
+    def name(self) -> str:
+        """The reason's name, ``TERMINATION_REASONS[code]`` ("" for 0)."""
+        return TERMINATION_REASONS[int(self)]
 
     def __str__(self) -> str:
         return TERMINATION_REASONS[int(self)]
@@ -98,14 +105,6 @@ class TerminationCode(int):
 
     def __format__(self, spec: str) -> str:
         return format(str(self), spec) if spec == "" or spec.endswith("s") else int.__format__(self, spec)
-
-    def __eq__(self, other: object) -> bool:
-        return str(self) == other if isinstance(other, str) else int.__eq__(self, other)
-
-    def __ne__(self, other: object) -> bool:
-        return not self.__eq__(other)
-
-    __hash__ = int.__hash__
 
 
 TERMINATION_CODES = tuple(TerminationCode(c) for c in range(len(TERMINATION_REASONS)))
@@ -126,3 +125,26 @@ def termination_reason(states: np.ndarray, cos_max_tilt: float, collision_distan
     state, a state beyond ``STATE_BOUNDS``, or (``ground``) a quad at z <= 0."""
     active = np.ones(states.shape[0], dtype=np.bool_)
     return TERMINATION_REASONS[_check(states, active, cos_max_tilt, collision_distance, STATE_BOUNDS, ground)]
+
+
+def start_problem(states: np.ndarray, names: list[str], cos_max_tilt: float, collision_distance: float,
+                  ground: bool = False) -> str | None:
+    """Why an episode started from ``states`` (n, 13) would already be over (None if it would not): the first
+    quad (of ``names``, leader first) tilted past the limit, the first pair closer than ``collision_distance``,
+    or with ``ground`` the first quad at z <= 0. The message names the agents and the state field."""
+    qx, qy = states[:, 6], states[:, 7]
+    cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)  # R(q)[2, 2], as _check
+    for i in np.flatnonzero(cos_tilt < cos_max_tilt):
+        tilt = np.degrees(np.arccos(np.clip(cos_tilt[i], -1.0, 1.0)))
+        return (f"q of {names[i]!r} tilts its body z axis {tilt:.1f} deg from vertical, past the flip limit "
+                f"{np.degrees(np.arccos(cos_max_tilt)):.1f} deg (it would start {FLIPPED!r})")
+    if ground:
+        for i in np.flatnonzero(states[:, 2] <= 0.0):
+            return f"x[2] of {names[i]!r} = {float(states[i, 2])!r} is on the ground z <= 0 (option ground)"
+    for i in range(len(states)):
+        for j in range(i + 1, len(states)):
+            gap = float(np.linalg.norm(states[i, 0:3] - states[j, 0:3]))
+            if gap < collision_distance:
+                return (f"x of {names[i]!r} and x of {names[j]!r} are {gap:.3f} m apart, closer than "
+                        f"collision_distance {collision_distance} m (they would start in {COLLISION!r})")
+    return None

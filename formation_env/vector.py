@@ -55,7 +55,7 @@ NaN/inf raise ``ValueError`` naming the key, formation and agent; the world is l
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import gymnasium
@@ -68,9 +68,12 @@ from formation_env import actions as act
 from formation_env.config import EnvConfig
 from formation_env.observations import ObservationLayout
 from formation_env.scenarios import Scenario, make_scenario
+from formation_env.validation import check_int, check_seed, check_steps
 from formation_env.world import FormationWorld
 
 LeaderPolicy = Callable[[np.ndarray], np.ndarray]
+MAX_NUM_ENVS = 2**31 - 1
+"""Largest number of formations (the arrays are indexed in int64; a bound against typos such as 1e12)."""
 
 
 class FormationVectorEnv:
@@ -94,16 +97,12 @@ class FormationVectorEnv:
 
     def __init__(self, scenario: str | Scenario = "paper-2", num_envs: int = 1, max_cycles: int | None = None,
                  seed: int | None = None, parallel: bool = True, copy: bool = True, **options: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+        num_envs = check_int("num_envs", num_envs, minimum=1, maximum=MAX_NUM_ENVS)
+        seed = check_seed("seed", seed)
         self.config = EnvConfig.from_options(options)
         self.scenario = make_scenario(scenario)
-        self.max_cycles = int(self.scenario.max_cycles if max_cycles is None else max_cycles)
-        if self.max_cycles < 1:
-            raise ValueError(f"max_cycles must be >= 1, got {max_cycles!r}")
-        self.num_envs = int(num_envs)
+        self.max_cycles = check_steps("max_cycles", self.scenario.max_cycles if max_cycles is None else max_cycles)
+        self.num_envs = num_envs
         self.n_followers = m = self.scenario.n_followers
         self.copy = bool(copy)
         self.world = FormationWorld(self.scenario, self.num_envs, self.config, self.max_cycles, parallel=parallel,
@@ -148,8 +147,11 @@ class FormationVectorEnv:
         """Reset every formation; returns ``obs, infos`` (module docstring). ``seed``: an int S (formation e gets
         S + e), a sequence of E ints, or None (the constructor's seed at the first reset, else each formation
         continues its own generator)."""
-        if options:
-            gymnasium.logger.warn(f"vector_env.reset: ignoring unknown option(s) {sorted(options)}")
+        self._check_open("reset()")
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
+        if options:  # a warning, as parallel_env's (which takes initial_states, this env none)
+            gymnasium.logger.warn(f"vector_env.reset: ignoring unknown option(s) {sorted(options, key=str)}")
         seeds = self._seeds(seed)
         world = self.world
         for e, s in enumerate(seeds):
@@ -167,17 +169,18 @@ class FormationVectorEnv:
             seed = self._seed if not self._started else None
             if seed is None:
                 return [None] * self.num_envs
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            if seed < 0:
-                raise ValueError(f"seed must be >= 0, got {seed!r}")
-            return [int(seed) + e for e in range(self.num_envs)]
-        seeds = list(seed)
-        if len(seeds) != self.num_envs or not all(isinstance(s, (int, np.integer)) and s >= 0 for s in seeds):
-            raise ValueError(f"seed must be an int, None or {self.num_envs} non-negative ints, got {seed!r}")
-        return [int(s) for s in seeds]
+        if not isinstance(seed, Sequence | np.ndarray) or isinstance(seed, str | bytes):
+            first = check_seed("reset seed", seed)  # an int (or a numpy integer), the one rule of both envs
+            check_seed(f"reset seed + {self.num_envs - 1} (the last formation's)", first + self.num_envs - 1)
+            return [first + e for e in range(self.num_envs)]
+        if len(seed) != self.num_envs:
+            raise ValueError(f"reset seed: a sequence of seeds must have one per formation ({self.num_envs}), got "
+                             f"{len(seed)}: {seed!r}")
+        return [check_seed(f"reset seed[{e}]", s, allow_none=False) for e, s in enumerate(seed)]
 
     def step(self, actions: dict[str, np.ndarray]):
         """One control step of every formation (module docstring)."""
+        self._check_open("step()")
         if not self._started:
             raise RuntimeError("step() called before reset(); call reset() first")
         clipped = self._validated_actions(actions)
@@ -262,6 +265,10 @@ class FormationVectorEnv:
     def follower_view(self, leader: str | LeaderPolicy = "hover") -> FollowerVectorEnv:
         """This env as a ``gymnasium.vector.VectorEnv`` over the E * M followers (``FollowerVectorEnv``)."""
         return FollowerVectorEnv(self, leader)
+
+    def _check_open(self, what: str) -> None:
+        if self.closed:
+            raise RuntimeError(f"{what} called after close(); make a new vector_env")
 
     def close(self) -> None:
         self.closed = True

@@ -137,13 +137,15 @@ def test_truncation_at_max_cycles_and_team_end():
 def test_collision_and_flip_terminate_the_team():
     env = formation_env.parallel_env("paper-2")
     states = np.tile(dyn.hover_state(), (3, 1))
-    states[1, dyn.POS] = [0, 0.2, 0]  # closer than collision_distance 0.3 m
+    states[1, dyn.POS] = [0, 0.35, 0]  # 5 cm outside collision_distance 0.3 m, closing at 2 m/s: 0.25 m after a step
+    states[1, dyn.VEL] = [0, -2.0, 0]
     states[2, dyn.POS] = [0, -1, 0]
     env.reset(seed=0, options={"initial_states": states})
     _, _, terms, truncs, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
     assert all(terms.values()) and not any(truncs.values()) and infos["leader"]["termination_reason"] == COLLISION_CODE
-    states[1, dyn.POS] = [0, 1, 0]
-    states[0, dyn.QUAT] = [np.sin(0.6), 0, 0, np.cos(0.6)]  # 68.8 deg roll > 60 deg
+    states[1, dyn.POS], states[1, dyn.VEL] = [0, 1, 0], 0.0
+    states[0, dyn.QUAT] = [np.sin(0.5), 0, 0, np.cos(0.5)]  # 57.3 deg roll, rolling on at 5 rad/s: > 60 deg
+    states[0, dyn.OMEGA] = [5.0, 0, 0]
     env.reset(seed=0, options={"initial_states": states})
     _, _, terms, _, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
     assert all(terms.values()) and infos["follower_1"]["termination_reason"] == FLIPPED_CODE

@@ -158,7 +158,7 @@ def test_a_failed_follower_leaves_the_agents_and_the_team_goes_on(episode):
         assert "follower_1" in env.agents, k
     obs, rewards, terms, truncs, infos = env.step({a: np.zeros(4) for a in env.agents})  # the step from t = 0.5 s
     assert terms == {"leader": False, "follower_1": True, "follower_2": False}
-    assert infos["follower_1"]["termination_reason"] == "failed" and rewards["follower_1"] == 0.0
+    assert infos["follower_1"]["termination_reason"].name == "failed" and rewards["follower_1"] == 0.0
     assert env.agents == ["leader", "follower_2"]
     with pytest.raises(ValueError, match="follower_1"):
         env.step({a: np.zeros(4) for a in ("leader", "follower_1", "follower_2")})

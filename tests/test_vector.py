@@ -255,13 +255,15 @@ def test_parallel_env_termination_reason_is_an_int_that_reads_as_its_name():
 
     env = formation_env.parallel_env("paper-2")
     states = np.tile(dyn.hover_state(), (3, 1))
-    states[1, dyn.POS] = [0, 0.2, 0]  # closer than collision_distance
+    states[1, dyn.POS] = [0, 0.35, 0]  # closing at 2 m/s: closer than collision_distance after one step
+    states[1, dyn.VEL] = [0, -2.0, 0]
     states[2, dyn.POS] = [0, -1, 0]
     env.reset(seed=0, options={"initial_states": states})
     *_, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
     code = infos["leader"]["termination_reason"]
-    assert isinstance(code, int) and isinstance(code, TerminationCode) and code == 2 and code == "collision"
-    assert f"{code}" == "collision" and f"{code:d}" == "2" and f"{code:10s}" == "collision " and code != "flipped"
+    assert isinstance(code, int) and isinstance(code, TerminationCode) and code == 2 and code.name == "collision"
+    assert f"{code}" == "collision" and f"{code:d}" == "2" and f"{code:10s}" == "collision "
+    assert str(code) == "collision" and code != "collision" and "collision" not in {code} and 2 in {code}
     assert json.dumps(code) == "2" and np.asarray([code]).dtype.kind == "i"
     obs, infos = env.reset(seed=0)
     assert infos["leader"]["termination_reason"] == 0 and not infos["leader"]["termination_reason"]
