@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 from baselines import controllers
-from baselines.cli_options import check_scenario
+from baselines.cli_options import check_scenario, finite_float
 
 
 class LazyGroup(click.Group):
@@ -116,7 +116,7 @@ def bench() -> None:
 
 
 @bench.command("env")
-@click.option("--seconds", default=3.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--seconds", default=3.0, show_default=True, type=finite_float(0.0, 3600.0, min_open=True),
               help="Timing budget per environment.")
 @click.option("--batched/--no-batched", default=True, show_default=True,
               help="Also the vector_env rows (paper-5 x 1024 against a parallel_env loop, cost as B and M grow).")
@@ -129,7 +129,8 @@ def bench_env(seconds: float, batched: bool) -> None:
 
 
 @bench.command("nmpc")
-@click.option("--steps", default=200, show_default=True, help="Closed-loop steps per controller.")
+@click.option("--steps", default=200, show_default=True, type=click.IntRange(min=1),
+              help="Closed-loop steps per controller.")
 @click.option("--quick", is_flag=True, help="Fewer steps and followers (smoke test); with --sweep: issue 7's starts.")
 @click.option("--scaling", default=None,
               help="Leader scaling: comma-separated follower counts M (default 1,2,5,10,20,50; --quick: 1,2).")
@@ -139,7 +140,8 @@ def bench_env(seconds: float, batched: bool) -> None:
 @click.option("--scenario", "scenarios", multiple=True, type=click.Choice(["paper-2", "paper-5"]),
               help="--sweep: only these scenarios (repeatable; default both, --quick: paper-2).")
 @click.option("--case", "case_filter", default=None, help="--sweep: only cases whose name contains this text.")
-@click.option("--max-time", default=20.0, show_default=True, help="--sweep: episode length [s].")
+@click.option("--max-time", default=20.0, show_default=True, type=finite_float(0.0, 3600.0, min_open=True),
+              help="--sweep: episode length [s].")
 @click.option("--early-stop/--no-early-stop", default=True, show_default=True,
               help="--sweep: stop an episode held in formation for 2 s after t >= 8 s (said in the table header).")
 @click.option("--csv", "csv_path", default=None, type=click.Path(dir_okay=False, path_type=Path),

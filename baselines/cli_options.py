@@ -3,7 +3,11 @@
 
 from __future__ import annotations
 
+import math
+
 import click
+
+from formation_env.validation import MAX_SEED
 
 NMPC_SOLVERS = ("fast", "ipopt", "rti", "auto")
 """The ``solver`` names ``baselines.nmpc.make_policies`` accepts (its ``SOLVER_ALIASES``; a test keeps them equal)."""
@@ -29,3 +33,26 @@ def check_scenario(ctx: click.Context, param: click.Parameter, value):
 
 
 solver_choice = click.Choice(NMPC_SOLVERS)
+
+
+class FiniteFloatRange(click.FloatRange):
+    """``click.FloatRange`` that also rejects NaN and +-inf (which pass every comparison of a plain range, or none):
+    a usage error, exit code 2, naming the option."""
+
+    name = "finite float range"
+
+    def convert(self, value, param, ctx):
+        number = click.FLOAT.convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return super().convert(number, param, ctx)
+
+
+def finite_float(min: float | None = None, max: float | None = None, min_open: bool = False,
+                 max_open: bool = False) -> FiniteFloatRange:
+    """The click type of a finite float option in [min, max] (open ends with ``min_open`` / ``max_open``)."""
+    return FiniteFloatRange(min=min, max=max, min_open=min_open, max_open=max_open)
+
+
+seed_range = click.IntRange(min=0, max=MAX_SEED)
+"""The click type of a ``--seed``: the envs' rule (``formation_env.validation.check_seed``), [0, 2**63 - 1]."""

@@ -241,3 +241,82 @@ def test_train_rejects_non_positive_timesteps(tmp_path):
         res = CliRunner().invoke(train_command, ["--timesteps", value, "--out", str(tmp_path / "r"), "--no-progress"])
         assert res.exit_code == 2 and "Invalid value for '--timesteps'" in res.output
     assert not (tmp_path / "r").exists()
+
+
+def test_resume_skips_a_valid_zip_whose_policy_is_corrupt(tiny_run, tmp_path):
+    import shutil
+    import zipfile
+
+    from baselines.ppo.policy import policy_file_problem
+
+    out, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    newest = run / "checkpoints" / "ppo_0000002048.zip"
+    good = zipfile.ZipFile(newest)
+    corrupt = run / "checkpoints" / "rewritten.zip"
+    with zipfile.ZipFile(corrupt, "w") as zf:  # every CRC right, every member there: only the weights are garbage
+        for info in good.infolist():
+            zf.writestr(info, b"\x80\x02garbage" * 64 if info.filename == "policy.pth" else good.read(info))
+    good.close()
+    corrupt.replace(newest)
+    assert policy_file_problem(newest) is None  # the zip check alone lets it through
+    messages = []
+    assert latest_checkpoint(run, log=messages.append).name == "ppo_0000001024.zip"
+    assert "ppo_0000002048.zip: does not load" in messages[0]
+    messages.clear()
+    train(tiny_config(timesteps=2048), run, resume=True, progress_bar=False, log=messages.append)
+    text = "\n".join(messages)
+    assert re.search(r"resuming from \S*ppo_0000001024\.zip \(1024 steps\)", text), text
+
+
+def test_an_interrupt_after_the_bytes_reach_the_disk_leaves_the_previous_file(tmp_path, monkeypatch):
+    import os
+
+    from baselines.ppo import policy
+
+    target = tmp_path / "best_policy.zip"
+    target.write_bytes(b"the previous, complete file")
+    real_fsync = os.fsync
+
+    def fsync_then_ctrl_c(fd):
+        real_fsync(fd)  # the new bytes are on the disk now
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(policy.os, "fsync", fsync_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        policy.write_atomic(target, b"PK\x03\x04" + b"\0" * 18)  # the start of a new zip
+    assert target.read_bytes() == b"the previous, complete file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best_policy.zip"]  # no .partial left behind
+    monkeypatch.setattr(policy.os, "fsync", real_fsync)
+    policy.write_atomic(target, b"new")
+    assert target.read_bytes() == b"new"
+
+
+@pytest.mark.parametrize("option, value", [
+    ("--learning-rate", "nan"), ("--learning-rate", "0"), ("--learning-rate", "inf"), ("--log-std-init", "inf"),
+    ("--log-std-init", "-nan"), ("--log-std-init", "50"), ("--lr-final-fraction", "-5"),
+    ("--lr-final-fraction", "1.5"), ("--target-kl", "nan"), ("--target-kl", "-1"), ("--crash-penalty", "inf"),
+    ("--crash-penalty", "-1"), ("--seed", "-1"), ("--seed", str(2**63)),
+])
+def test_every_train_float_is_finite_and_in_range_or_a_usage_error(tmp_path, option, value):
+    from click.testing import CliRunner
+
+    from baselines.ppo.commands import train_command
+
+    small = ["--timesteps", "256", "--n-envs", "1", "--max-cycles", "20", "--eval-every", "100000"]  # if it ran
+    res = CliRunner().invoke(train_command, [option, value, *small, "--out", str(tmp_path / "r"), "--no-progress"])
+    assert res.exit_code == 2 and f"Invalid value for '{option}'" in res.output, res.output
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("field, value", [
+    ("learning_rate", float("nan")), ("log_std_init", float("inf")), ("lr_final_fraction", -5.0), ("gamma", 1.0),
+    ("gae_lambda", 1.5), ("clip_range", 0.0), ("ent_coef", float("nan")), ("vf_coef", -1.0), ("bc_noise", "0.1"),
+    ("max_grad_norm", 0.0), ("seed", -1), ("seed", 1.5), ("bc_epochs", 0), ("net_arch", [64, 0]), ("net_arch", []),
+    ("leader", "nope"), ("features", "pixels"), ("activation", "sigmoid"), ("max_cycles", 2.5), ("env_clip", -1.0),
+])
+def test_train_config_checks_every_field(field, value):
+    with pytest.raises(ValueError, match=f"TrainConfig.{field}"):
+        tiny_config(**{field: value})
+    tiny_config(env_clip=float("inf"), target_kl=None)  # the documented special values

@@ -223,3 +223,23 @@ def test_valid_starts_keep_their_values():
     start = RandomStart(leader_position=np.array([0.0, 1.0, 2.0]), max_speed=0.2)
     assert start.leader_position == (0.0, 1.0, 2.0) and all(type(c) is float for c in start.leader_position)
     assert DisplacedStart().leader_position == (0.0, 0.0, 1.0)
+
+
+# ---------------------------------------------------------------- command-line counts and floats: usage errors (exit 2)
+
+
+@pytest.mark.parametrize("args, option", [
+    (["bench", "nmpc", "--steps", "0"], "--steps"),
+    (["bench", "nmpc", "--steps", "-3"], "--steps"),
+    (["bench", "nmpc", "--sweep", "--max-time", "nan"], "--max-time"),
+    (["bench", "nmpc", "--sweep", "--max-time", "0"], "--max-time"),
+    (["bench", "env", "--seconds", "inf"], "--seconds"),
+    (["bench", "env", "--seconds", "nan"], "--seconds"),
+])
+def test_bench_counts_and_floats_are_usage_errors(args, option):
+    from click.testing import CliRunner
+
+    from baselines.cli import main
+
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2 and f"Invalid value for '{option}'" in res.output, res.output

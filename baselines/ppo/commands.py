@@ -10,17 +10,23 @@ import click
 from click.core import ParameterSource
 
 from baselines.cli import evaluate_command  # noqa: F401  (re-exported: it used to live here)
-from baselines.cli_options import check_scenario
-from baselines.ppo.train import TrainConfig
+from baselines.cli_options import check_scenario, finite_float, seed_range
+from baselines.ppo.train import FLOAT_RANGES, TrainConfig
 
 _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not f.default_factory}
+
+
+def _float(name: str) -> click.ParamType:
+    """The click type of ``TrainConfig.<name>``: finite and in its ``FLOAT_RANGES`` range (a usage error, exit 2)."""
+    low, high, low_open, high_open = FLOAT_RANGES[name]
+    return finite_float(low, high, low_open, high_open)
 
 
 @click.command("train")
 @click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario, help="Built-in scenario.")
 @click.option("--timesteps", type=click.IntRange(min=1), default=_DEFAULTS["timesteps"], show_default=True,
               help="Total training steps (summed over follower slots); with --resume, the new total.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=seed_range, default=0, show_default=True)
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Run folder, e.g. runs/NAME.")
 @click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
 @click.option("--leader", type=click.Choice(["pd", "nmpc"]), default="pd", show_default=True,
@@ -34,13 +40,14 @@ _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not 
               help="VecNormalize on the observations (statistics saved inside the policy).")
 @click.option("--bc-samples", type=click.IntRange(min=0), default=0, show_default=True,
               help="Behaviour-cloning warm start from the PD baseline on this many follower samples (0 = off).")
-@click.option("--log-std-init", type=float, default=_DEFAULTS["log_std_init"], show_default=True)
-@click.option("--learning-rate", type=float, default=_DEFAULTS["learning_rate"], show_default=True)
-@click.option("--lr-final-fraction", type=float, default=_DEFAULTS["lr_final_fraction"], show_default=True,
+@click.option("--log-std-init", type=_float("log_std_init"), default=_DEFAULTS["log_std_init"], show_default=True)
+@click.option("--learning-rate", type=_float("learning_rate"), default=_DEFAULTS["learning_rate"], show_default=True)
+@click.option("--lr-final-fraction", type=_float("lr_final_fraction"), default=_DEFAULTS["lr_final_fraction"],
+              show_default=True,
               help="The learning rate decays linearly to this fraction of --learning-rate (1 = constant).")
-@click.option("--target-kl", type=float, default=_DEFAULTS["target_kl"], show_default=True,
-              help="SB3 early stop of a rollout's epochs (0 = off).")
-@click.option("--crash-penalty", type=float, default=_DEFAULTS["crash_penalty"], show_default=True,
+@click.option("--target-kl", type=finite_float(0.0, FLOAT_RANGES["target_kl"][1]), default=_DEFAULTS["target_kl"],
+              show_default=True, help="SB3 early stop of a rollout's epochs (0 = off).")
+@click.option("--crash-penalty", type=_float("crash_penalty"), default=_DEFAULTS["crash_penalty"], show_default=True,
               help="Training-reward cost of a termination (flip, collision).")
 @click.option("--max-cycles", type=click.IntRange(min=1), default=None,
               help="Training episode length (default: the scenario's).")

@@ -82,6 +82,21 @@ def policy_file_problem(path: str | Path) -> str | None:
     return None
 
 
+def policy_load_problem(path: str | Path) -> str | None:
+    """Why ``path`` is not a usable saved policy (None if it is): ``policy_file_problem``, then a trial
+    ``PPO.load``, which catches what a zip check cannot (a valid zip whose ``policy.pth`` or ``data`` is corrupt)."""
+    problem = policy_file_problem(path)
+    if problem is not None:
+        return problem
+    from stable_baselines3 import PPO
+
+    try:
+        PPO.load(path, device="cpu")
+    except Exception as exc:  # noqa: BLE001 - whatever stops it loading (UnpicklingError, RuntimeError ...) makes it unusable
+        return f"does not load ({type(exc).__name__}: {exc})"
+    return None
+
+
 def read_meta(path: str | Path) -> dict:
     """The ``formation_ppo.json`` member of a saved policy (``{}`` for a plain SB3 zip)."""
     with zipfile.ZipFile(path) as zf:

@@ -39,15 +39,24 @@ from typing import Any
 
 import numpy as np
 
+from baselines import controllers
 from baselines.ppo.adapters import (
     SharedFollowerVecEnv,
     SubprocSharedFollowerVecEnv,
     TrainReward,
     make_fixed_policies,
 )
-from baselines.ppo.features import FollowerFeatures
-from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, policy_file_problem, save_policy, write_atomic
+from baselines.ppo.features import FEATURE_SETS, FollowerFeatures
+from baselines.ppo.policy import (
+    NumpyActor,
+    PPOFollowerPolicy,
+    policy_file_problem,
+    policy_load_problem,
+    save_policy,
+    write_atomic,
+)
 from formation_env.config import EnvConfig
+from formation_env.validation import check_int, check_real, check_seed
 
 CHECKPOINT_RE = re.compile(r"ppo_(\d+)\.zip$")
 
@@ -71,6 +80,27 @@ RECIPES: dict[str, dict[str, Any]] = {
     "robust": {"env_options": ROBUST_ENV_OPTIONS, "alive_bonus": 2.0, "bc_samples": 200_000},
 }
 """``TrainConfig`` fields of each ``--recipe`` (the nominal recipe is the defaults)."""
+
+FLOAT_RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
+    # field: (low, high, low_open, high_open); every value must also be finite (env_clip may be inf: no clip)
+    "env_clip": (0.0, None, False, False),
+    "alive_bonus": (-1e6, 1e6, False, False),
+    "formation_l1": (0.0, 1e6, False, False),
+    "crash_penalty": (0.0, 1e6, False, False),
+    "learning_rate": (0.0, 1.0, True, False),
+    "lr_final_fraction": (0.0, 1.0, False, False),  # the rate decays: a fraction above 1 or below 0 is a mistake
+    "target_kl": (0.0, 1e3, True, False),  # None = off
+    "gamma": (0.0, 1.0, False, True),  # < 1: the warm start's returns divide by 1 - gamma
+    "gae_lambda": (0.0, 1.0, False, False),
+    "clip_range": (0.0, 1.0, True, False),
+    "ent_coef": (0.0, 1e3, False, False),
+    "vf_coef": (0.0, 1e3, False, False),
+    "max_grad_norm": (0.0, 1e6, True, False),
+    "log_std_init": (-10.0, 2.0, False, False),  # the action std of a normalised action in [4.5e-5, 7.4]
+    "bc_noise": (0.0, 2.0, False, False),  # std of a perturbation of an action in [-1, 1]
+}
+"""The range of every float field of ``TrainConfig``, checked there and by the ``train`` command's options (one
+definition)."""
 
 
 @dataclass
@@ -142,12 +172,31 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for name in ("timesteps", "n_envs", "n_workers", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
-                     "eval_every", "eval_episodes", "threads"):
+                     "eval_every", "eval_episodes", "threads", "bc_epochs"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {value!r}")
         if isinstance(self.bc_samples, bool) or not isinstance(self.bc_samples, int) or self.bc_samples < 0:
             raise ValueError(f"TrainConfig.bc_samples must be an integer >= 0, got {self.bc_samples!r}")
+        try:  # the envs' rules; TypeErrors reported as ValueErrors, as every other field's (the CLI's usage errors)
+            check_seed("TrainConfig.seed", self.seed, allow_none=False)
+            if self.max_cycles is not None:
+                check_int("TrainConfig.max_cycles", self.max_cycles, minimum=1)
+            for name, (low, high, low_open, high_open) in FLOAT_RANGES.items():
+                value = getattr(self, name)
+                if (name == "target_kl" and value is None) or (name == "env_clip" and value == math.inf):
+                    continue
+                setattr(self, name, check_real(f"TrainConfig.{name}", value, low, high, low_open, high_open))
+            if not isinstance(self.net_arch, list | tuple) or not self.net_arch:
+                raise ValueError(f"TrainConfig.net_arch must be a non-empty list of widths, got {self.net_arch!r}")
+            for width in self.net_arch:
+                check_int("TrainConfig.net_arch width", width, minimum=1, maximum=65_536)
+        except TypeError as exc:
+            raise ValueError(str(exc)) from exc
+        for name, valid in (("leader", tuple(controllers.leader_names())), ("features", FEATURE_SETS),
+                            ("activation", ("tanh", "relu", "elu"))):
+            if getattr(self, name) not in valid:
+                raise ValueError(f"TrainConfig.{name} must be one of {list(valid)}, got {getattr(self, name)!r}")
         if not isinstance(self.env_options, dict):
             raise ValueError(f"TrainConfig.env_options must be a dict of env options, got {self.env_options!r}")
         try:
@@ -184,18 +233,21 @@ class LinearLR:
         return self.end + (self.start - self.end) * progress_remaining
 
 
-def latest_checkpoint(out: str | Path, log=None) -> Path | None:
-    """The newest complete ``checkpoints/ppo_<steps>.zip`` of a run folder, or None.
+def latest_checkpoint(out: str | Path, log=None, load: bool = True) -> Path | None:
+    """The newest usable ``checkpoints/ppo_<steps>.zip`` of a run folder, or None.
 
-    Broken checkpoints (truncated, not a zip, metadata missing) are skipped; ``log`` (if given) is told which and why.
+    Broken checkpoints (truncated, not a zip, metadata missing, and with ``load`` one that fails a trial
+    ``PPO.load``, such as a valid zip with a corrupt ``policy.pth``) are skipped; ``log`` (if given) is told which
+    and why.
     """
     folder = Path(out) / "checkpoints"
     if not folder.is_dir():
         return None
     found = sorted(((int(m.group(1)), p) for p in folder.iterdir() if (m := CHECKPOINT_RE.search(p.name))),
                    reverse=True)
+    check = policy_load_problem if load else policy_file_problem
     for _, path in found:
-        problem = policy_file_problem(path)
+        problem = check(path)
         if problem is None:
             return path
         if log is not None:

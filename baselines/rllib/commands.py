@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from baselines.cli_options import check_scenario
+from baselines.cli_options import check_scenario, finite_float, seed_range
 from baselines.rllib.config import RLlibTrainConfig
 
 _DEFAULTS = {f.name: f.default for f in fields(RLlibTrainConfig) if f.default is not f.default_factory}
@@ -44,16 +44,16 @@ def rllib_group() -> None:
 @click.option("--minibatch-size", type=click.IntRange(min=1), default=_DEFAULTS["minibatch_size"],
               show_default=True, help="Rows of each module per SGD minibatch.")
 @click.option("--num-epochs", type=click.IntRange(min=1), default=_DEFAULTS["num_epochs"], show_default=True)
-@click.option("--learning-rate", type=click.FloatRange(min=0.0, min_open=True), default=_DEFAULTS["learning_rate"],
+@click.option("--learning-rate", type=finite_float(0.0, 1.0, min_open=True), default=_DEFAULTS["learning_rate"],
               show_default=True)
-@click.option("--log-std-init", type=float, default=_DEFAULTS["log_std_init"], show_default=True)
-@click.option("--leader-velocity-l1", type=click.FloatRange(min=0.0), default=_DEFAULTS["leader_velocity_l1"],
+@click.option("--log-std-init", type=finite_float(-10.0, 2.0), default=_DEFAULTS["log_std_init"], show_default=True)
+@click.option("--leader-velocity-l1", type=finite_float(0.0, 1e6), default=_DEFAULTS["leader_velocity_l1"],
               show_default=True, help="Learned leader: extra reward weight on ||v_hat_L - v_L|| [s/m].")
 @click.option("--max-cycles", type=click.IntRange(min=1), default=None, help="Training episode length [steps].")
-@click.option("--seed", type=int, default=_DEFAULTS["seed"], show_default=True)
+@click.option("--seed", type=seed_range, default=_DEFAULTS["seed"], show_default=True)
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=_DEFAULTS["checkpoint_every"],
               show_default=True, help="Iterations between checkpoints (the last one is always saved).")
-@click.option("--time-limit", type=click.FloatRange(min=0.0, min_open=True), default=None,
+@click.option("--time-limit", type=finite_float(0.0, min_open=True), default=None,
               help="Stop (with a checkpoint) once this call has trained this many minutes of wall time.")
 @click.pass_context
 def train_command(ctx: click.Context, iterations: int, out: Path, address: str | None, resume: bool,
