@@ -65,9 +65,14 @@ def hand_stage_costs(env, states, u, v_hat):
     return np.array(costs)
 
 
-def test_reward_is_minus_the_hand_computed_stage_cost():
+@pytest.mark.parametrize("weights", [
+    CostWeights(),
+    # non-isotropic: R and R^T in the follower's velocity error (eq. 9b) give different costs only with these
+    CostWeights(q_F=(10.0, 3.0, 1.0), q_V=(30.0, 1.0, 5.0), q_R=(0.1, 1.0, 2.0, 0.5)),
+], ids=["default", "non_isotropic"])
+def test_reward_is_minus_the_hand_computed_stage_cost(weights):
     sc = formation_env.custom_scenario("three", [(0, -1, 0), (0, 1, 0), (0.8, 0, 0)])
-    env = formation_env.parallel_env(sc)
+    env = formation_env.parallel_env(sc, cost_weights=weights)
     states = _hover([(0, 0, 1), (0.1, 1.05, 0.98), (0.0, -1.0, 1.0), (-2.0, 0.1, 1.0)])  # follower_3 beyond r
     states[0, 6:10] = yaw_quat(5)
     states[1, 6:10] = axis_quat([0.2, -0.1, 1.0], 12)

@@ -60,9 +60,11 @@ def test_formation_e_flies_like_parallel_env_seeded_s_plus_e_across_autoresets()
         assert info["follower_3"]["message_age"] == v_info["message_age"][e, 2]
     rng = np.random.default_rng(0)
     resets = [0] * e_count
-    saw_termination = False
+    saw_termination = saw_truncation = False
+    gentle = np.array([0.02, 0.3, 0.3])[:, None]  # formation 0 flies gently to its time limits, the others crash
     for _ in range(80):
-        actions = random_actions(rng, e_count, m, 0.3)  # large enough that some formations crash
+        actions = random_actions(rng, e_count, m, 1.0)
+        actions = {"leader": actions["leader"] * gentle, "followers": actions["followers"] * gentle[:, :, None]}
         out = venv.step(actions)
         for e, ref in enumerate(refs):
             ref_out = ref.step({"leader": actions["leader"][e],
@@ -75,6 +77,7 @@ def test_formation_e_flies_like_parallel_env_seeded_s_plus_e_across_autoresets()
             final = (out[4]["final_obs"], out[1], out[2], out[3], out[4]["final_info"])
             _compare_step(ref_out, final, e, m)
             saw_termination |= bool(ref_out[2]["leader"])
+            saw_truncation |= bool(ref_out[3]["leader"])
             obs, info = ref.reset()
             resets[e] += 1
             assert obs["leader"].tobytes() == out[0]["leader"][e].tobytes()
@@ -83,7 +86,7 @@ def test_formation_e_flies_like_parallel_env_seeded_s_plus_e_across_autoresets()
             assert out[4]["termination_reason"][e] == 0 and out[4]["formation_error"][e].tolist() == [
                 info[f"follower_{i}"]["formation_error"] for i in range(1, m + 1)]
         assert np.array_equal(venv.true_states()[0], refs[0].true_states())
-    assert min(resets) >= 1 and saw_termination  # autoresets after both a time limit and a crash were checked
+    assert min(resets) >= 1 and saw_termination and saw_truncation  # autoresets after a time limit and a crash
 
 
 def test_final_obs_only_in_steps_that_end_a_formation():
@@ -335,3 +338,23 @@ def test_actions_of_any_real_dtype_and_layout_fly_alike():
         leader = np.ones((2, 4), dtype=leader_dtype)
         runs.append(_outputs_bytes(venv.step({"leader": leader, "followers": followers})))
     assert runs[0] == runs[1] == runs[2]
+
+
+@pytest.mark.parametrize("copy", [True, False])
+def test_action_clipped_after_an_autoreset_belongs_to_the_new_episode(copy):
+    """The step that ends a formation clipped its actions (final_info says so); the returned rows are the first of
+    the next episode, in which nothing was clipped yet, in both buffer modes."""
+    venv = formation_env.vector_env("paper-2", 2, max_cycles=2, seed=3, copy=copy)
+    venv.reset()
+    inside = {"leader": np.zeros((2, 4)), "followers": np.zeros((2, 2, 4))}
+    outside = {"leader": np.full((2, 4), 0.0), "followers": np.zeros((2, 2, 4))}
+    outside["leader"][:, 0] = 1.5  # formation 0's and 1's leaders beyond the box
+    outside["followers"][1, 0, 3] = -2.0  # and formation 1's follower_1
+    *_, infos = venv.step(inside)
+    assert not infos["leader_action_clipped"].any()
+    _, _, _, truncated, infos = venv.step(outside)
+    assert truncated.all()
+    assert infos["final_info"]["leader_action_clipped"].tolist() == [True, True]
+    assert infos["final_info"]["action_clipped"].tolist() == [[False, False], [True, False]]
+    assert infos["leader_action_clipped"].tolist() == [False, False]
+    assert infos["action_clipped"].tolist() == [[False, False], [False, False]]
