@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from formation_env.actions import input_to_action_row, pack_limits
 from formation_env.dynamics import QuadrotorParams, _rotation_row
 from formation_env.observations import ObservationLayout
 
@@ -53,7 +54,8 @@ def _pd_action(obs: np.ndarray, is_leader: bool, off: np.ndarray, gains: np.ndar
 
     ``off``: field offsets [v, q, omega, then leader: v_hat_L, v_hat_preview | follower: w_v_L, visible_L, d_FL,
     beta_FL, chi_hat_FL]. ``gains``: [k_p, k_v, a_max, speed limit, delta, k_R (3), k_w (3), J (3)].
-    ``phys``: [mass, gravity, hover thrust, thrust_max, a_l / 4, tau_z_max].
+    ``phys``: [mass, gravity, then the packed limit row of ``formation_env.actions.pack_limits``: hover thrust,
+    thrust_max, a_l / 4, tau_z_max].
     """
     q = obs[off[1] : off[1] + 4].astype(np.float64)
     q /= np.sqrt(np.sum(q * q))
@@ -90,12 +92,9 @@ def _pd_action(obs: np.ndarray, is_leader: bool, off: np.ndarray, gains: np.ndar
     e_R = 0.5 * np.array([err[2, 1], err[0, 2], err[1, 0]])  # vee map (Lee et al. 2010, eq. 10)
     j_omega = gains[11:14] * omega
     torque = -gains[5:8] * e_R - gains[8:11] * omega + np.cross(omega, j_omega)
-    # physical input -> normalised action (the inverse map of formation_env.actions), clipped into the box
-    hover, t_max, lever = phys[2], phys[3], phys[4]
-    a0 = thrust / hover - 1.0 if thrust <= hover else (thrust - hover) / (t_max - hover)
-    bound = max(thrust, 0.0) * lever
-    action = np.array([a0, torque[0] / bound if bound > 0 else 0.0, torque[1] / bound if bound > 0 else 0.0,
-                       torque[2] / phys[5]])
+    # physical input -> normalised action: the env's inverse map of eq. 4 (formation_env.actions), clipped into the box
+    action = np.empty(4)
+    input_to_action_row(np.array([thrust, torque[0], torque[1], torque[2]]), phys[2:6], action)
     for i in range(4):
         out[i] = min(max(action[i], -1.0), 1.0)
 
@@ -131,8 +130,7 @@ class PDPolicy:
             [g.k_p, g.k_v, g.a_max, g.speed_margin * params.v_max, delta],
             inertia * g.attitude_bandwidth**2, inertia * 2.0 * g.attitude_damping * g.attitude_bandwidth, inertia,
         ])
-        self._phys = np.array([params.mass, params.gravity, params.hover_thrust, params.thrust_max,
-                               params.tau_xy_max_per_newton, params.tau_z_max])
+        self._phys = np.concatenate([[params.mass, params.gravity], pack_limits(params)[0]])
         self._size = layout.size
         self.last_stats: dict[str, float] = {}
 

@@ -45,16 +45,23 @@ def _action_to_input_rows(action: np.ndarray, limits: np.ndarray, out: np.ndarra
         out[i, 3] = action[i, 3] * tz_max
 
 
+@numba.njit(cache=True, inline="always")
+def input_to_action_row(u: np.ndarray, limits: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The inverse map of eq. 4 for one input ``u`` (4,) with one packed limit row (``pack_limits``) into ``out``
+    (4,), unclipped: the one definition, used by ``input_to_action`` and by compiled controllers (the PD)."""
+    hover, t_max, lever, tz_max = limits[0], limits[1], limits[2], limits[3]
+    thrust = u[0]
+    out[0] = thrust / hover - 1.0 if thrust <= hover else (thrust - hover) / (t_max - hover)
+    bound = thrust * lever
+    out[1] = u[1] / bound if bound > 0.0 else 0.0
+    out[2] = u[2] / bound if bound > 0.0 else 0.0
+    out[3] = u[3] / tz_max
+
+
 @numba.njit(cache=True)
 def _input_to_action_rows(u: np.ndarray, limits: np.ndarray, out: np.ndarray) -> None:
     for i in range(u.shape[0]):
-        hover, t_max, lever, tz_max = limits[i, 0], limits[i, 1], limits[i, 2], limits[i, 3]
-        thrust = u[i, 0]
-        out[i, 0] = thrust / hover - 1.0 if thrust <= hover else (thrust - hover) / (t_max - hover)
-        bound = thrust * lever
-        out[i, 1] = u[i, 1] / bound if bound > 0.0 else 0.0
-        out[i, 2] = u[i, 2] / bound if bound > 0.0 else 0.0
-        out[i, 3] = u[i, 3] / tz_max
+        input_to_action_row(u[i], limits[i], out[i])
 
 
 @numba.njit(cache=True, inline="always")
