@@ -297,6 +297,20 @@ def rotation_matrix(q: np.ndarray) -> np.ndarray:
     return out.reshape(*lead, 3, 3)
 
 
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a b`` of scalar-last quaternions (x, y, z, w), (4,) or rows (..., 4): ``R(a b) = R(a) R(b)``,
+    i.e. rotate by b, then by a. The one definition (``initial_states.RandomStart``, the NMPC sweep's starts)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], axis=-1)
+
+
 def hover_state(position: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
     """State at rest, level (q = identity), at ``position`` [m]."""
     xi = np.zeros(STATE_DIM)

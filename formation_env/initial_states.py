@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from formation_env.dynamics import OMEGA, POS, QUAT, STATE_DIM, VEL
+from formation_env.dynamics import OMEGA, POS, QUAT, STATE_DIM, VEL, quat_multiply
 from formation_env.termination import POSITION_BOUND, VELOCITY_BOUND, min_pair_distance
 from formation_env.validation import check_int, check_real, check_vector
 
@@ -128,17 +128,6 @@ class RandomStart:
         q_yaw = np.column_stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)])
         s = np.sin(tilt / 2)
         q_tilt = np.column_stack([np.cos(tilt_axis) * s, np.sin(tilt_axis) * s, np.zeros(n), np.cos(tilt / 2)])
-        states[:, QUAT] = _quat_product(q_tilt, q_yaw)
+        states[:, QUAT] = quat_multiply(q_tilt, q_yaw)  # rotate by the yaw, then by the tilt
         return states
 
-
-def _quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton products p q of rows (n, 4), scalar last (x, y, z, w): rotate by q, then by p."""
-    px, py, pz, pw = p.T
-    qx, qy, qz, qw = q.T
-    return np.column_stack([
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-        pw * qw - px * qx - py * qy - pz * qz,
-    ])

@@ -134,3 +134,16 @@ def test_params_validation():
     assert QuadrotorParams().thrust_max == pytest.approx(4 * 9.81 * 0.68)
     with pytest.raises(ValueError, match="dt"):
         dyn.step(dyn.hover_state(), np.zeros(4), P, 0.0)
+
+
+def test_quat_multiply_composes_rotations_for_rows_and_single_quaternions():
+    from formation_env.dynamics import quat_multiply, rotation_matrix
+
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(2, 5, 4))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    rows = quat_multiply(a, b)
+    for i in range(5):
+        np.testing.assert_allclose(rotation_matrix(rows[i]), rotation_matrix(a[i]) @ rotation_matrix(b[i]), atol=1e-12)
+        np.testing.assert_array_equal(quat_multiply(a[i], b[i]), rows[i])

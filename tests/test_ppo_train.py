@@ -273,7 +273,7 @@ def test_resume_skips_a_valid_zip_whose_policy_is_corrupt(tiny_run, tmp_path):
 def test_an_interrupt_after_the_bytes_reach_the_disk_leaves_the_previous_file(tmp_path, monkeypatch):
     import os
 
-    from baselines.ppo import policy
+    from baselines import files
 
     target = tmp_path / "best_policy.zip"
     target.write_bytes(b"the previous, complete file")
@@ -283,13 +283,13 @@ def test_an_interrupt_after_the_bytes_reach_the_disk_leaves_the_previous_file(tm
         real_fsync(fd)  # the new bytes are on the disk now
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(policy.os, "fsync", fsync_then_ctrl_c)
+    monkeypatch.setattr(files.os, "fsync", fsync_then_ctrl_c)
     with pytest.raises(KeyboardInterrupt):
-        policy.write_atomic(target, b"PK\x03\x04" + b"\0" * 18)  # the start of a new zip
+        files.write_atomic(target, b"PK\x03\x04" + b"\0" * 18)  # the start of a new zip
     assert target.read_bytes() == b"the previous, complete file"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["best_policy.zip"]  # no .partial left behind
-    monkeypatch.setattr(policy.os, "fsync", real_fsync)
-    policy.write_atomic(target, b"new")
+    monkeypatch.setattr(files.os, "fsync", real_fsync)
+    files.write_atomic(target, b"new")
     assert target.read_bytes() == b"new"
 
 

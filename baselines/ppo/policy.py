@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import time
 import zipfile
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.files import write_atomic
 from baselines.ppo.features import FollowerFeatures
 
 META_NAME = "formation_ppo.json"
@@ -30,8 +30,8 @@ SHIPPED_POLICY = SHIPPED_DIR / "paper2_follower_ppo.zip"
 def save_policy(model: Any, path: str | Path, meta: dict, obs_rms: Any = None) -> Path:
     """``model.save(path)`` plus the metadata member (and ``obs_rms`` mean/var/clip if given), atomically.
 
-    The whole zip, metadata included, is built in memory, written to ``<path>.partial`` and renamed onto ``path``:
-    an interruption at any moment leaves either the previous file or the complete new one, never a truncated one.
+    The whole zip, metadata included, is built in memory and written with ``baselines.files.write_atomic``: an
+    interruption at any moment leaves either the previous file or the complete new one, never a truncated one.
     """
     path = Path(path)
     if path.suffix != ".zip":
@@ -47,21 +47,6 @@ def save_policy(model: Any, path: str | Path, meta: dict, obs_rms: Any = None) -
     with zipfile.ZipFile(buffer, "a") as zf:
         zf.writestr(META_NAME, json.dumps(meta, indent=1))
     write_atomic(path, buffer.getvalue())
-    return path
-
-
-def write_atomic(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``<path>.partial``, flush it to disk, then rename it onto ``path`` (atomic on POSIX)."""
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    try:
-        with partial.open("wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
     return path
 
 

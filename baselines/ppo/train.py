@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from baselines import controllers
+from baselines.files import write_atomic
 from baselines.ppo.adapters import (
     SharedFollowerVecEnv,
     SubprocSharedFollowerVecEnv,
@@ -53,7 +54,6 @@ from baselines.ppo.policy import (
     policy_file_problem,
     policy_load_problem,
     save_policy,
-    write_atomic,
 )
 from formation_env.config import EnvConfig
 from formation_env.validation import check_int, check_real, check_seed

@@ -19,6 +19,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from baselines.files import write_atomic
 from baselines.rllib.config import CONFIG_FILE, RLlibTrainConfig
 
 MARKER = "formation_checkpoint.json"
@@ -102,11 +103,7 @@ def save_checkpoint(algo: Any, run: Path, iteration: int, meta: dict[str, Any]) 
     partial = folder / f"iter_{iteration:06d}.partial"
     shutil.rmtree(partial, ignore_errors=True)
     algo.save_to_path(str(partial.resolve()))
-    marker = partial / MARKER
-    with marker.open("w") as fh:
-        json.dump(meta, fh, indent=1)
-        fh.flush()
-        os.fsync(fh.fileno())
+    write_atomic(partial / MARKER, json.dumps(meta, indent=1).encode())
     if final.exists():
         shutil.rmtree(final)
     os.replace(partial, final)

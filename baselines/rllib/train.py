@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from baselines.files import write_atomic
 from baselines.rllib.checkpoints import (
     CheckpointError,
     load_run_config,
@@ -144,7 +145,7 @@ def train(cfg: RLlibTrainConfig, out: str | Path, iterations: int, resume: bool 
             log(f"{out} already has {start_iteration} iterations (>= {iterations}); nothing to do")
             return TrainResult(restore, start_iteration, agent_steps, 0.0, 0.0)
     else:
-        (out / CONFIG_FILE).write_text(cfg.to_json())
+        write_atomic(out / CONFIG_FILE, cfg.to_json().encode())
     init_ray(address, cfg.num_env_runners)
     algo = build_ppo_config(cfg).build_algo()
     if restore is not None:
