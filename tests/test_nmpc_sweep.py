@@ -133,7 +133,14 @@ def test_bad_perturbation_rejected():
 def tiny_report(tmp_path_factory):
     pytest.importorskip("casadi")
     nominal_case = sweep.SweepCase("nominal", "paper-2", "nominal", ())
-    flipping = sweep.SweepCase("F1 upside down", "paper-2", "test", (sweep.AgentPerturbation(1, roll_deg=170),))
+    # a start that is already over (e.g. F1 upside down) is rejected by reset: F1 is thrown at the leader instead,
+    # fast enough to reach it in the first step (the sweep's starts are env.reset(seed=0)'s, perturbed)
+    start = formation_env.parallel_env("paper-2")
+    start.reset(seed=0)
+    states = start.true_states()
+    at_leader = tuple(float(v) for v in (states[0, 0:3] - states[1, 0:3]) / start.scenario.delta)
+    flipping = sweep.SweepCase("F1 thrown at the leader", "paper-2", "test",
+                               (sweep.AgentPerturbation(1, velocity=at_leader),))
     path = tmp_path_factory.mktemp("sweep") / "sweep.csv"
     report = sweep.run_sweep([nominal_case, flipping], ("fast",), max_time=1.0, csv_path=path)
     return report, path
@@ -141,7 +148,7 @@ def tiny_report(tmp_path_factory):
 
 def test_tiny_sweep_fields_and_table(tiny_report):
     report, path = tiny_report
-    assert [(r.case, r.solver) for r in report.results] == [("nominal", "fast"), ("F1 upside down", "fast")]
+    assert [(r.case, r.solver) for r in report.results] == [("nominal", "fast"), ("F1 thrown at the leader", "fast")]
     nominal = report.results[0]
     assert nominal.termination == "none" and nominal.steps == 20 and nominal.t_end == pytest.approx(1.0)
     assert not nominal.early_stopped  # min_time 8 s > 1 s
@@ -152,20 +159,19 @@ def test_tiny_sweep_fields_and_table(tiny_report):
         assert r.leader_times_ms.size == r.steps and r.follower_times_ms.size == 2 * r.steps
         assert r.not_ok_steps >= 0 and r.fallbacks >= 0 and r.max_tilt_deg >= 0
     rows = list(csv.DictReader(open(path)))
-    assert [row["case"] for row in rows] == ["nominal", "F1 upside down"]
+    assert [row["case"] for row in rows] == ["nominal", "F1 thrown at the leader"]
     assert set(rows[0]) == set(sweep.CSV_FIELDS)
     text = sweep.format_report(report)
-    assert "early stop" in text and "F1 upside down" in text and "p50/p99/max" in text
+    assert "early stop" in text and "F1 thrown at the leader" in text and "p50/p99/max" in text
     assert "fast  : succeeds on" in text
 
 
 def test_terminated_case_is_a_failure(tiny_report):
     report, _ = tiny_report
     flipped = report.results[1]
-    assert flipped.termination == "flipped" and flipped.steps <= 2  # starts past the 60 deg tilt limit
+    assert flipped.termination == "collision" and flipped.steps <= 2  # it reaches the leader in the first step
     assert not flipped.success and flipped.time_to_formation == math.inf
-    assert flipped.max_tilt_deg == pytest.approx(170, abs=5)
-    assert "NO flipped" in sweep.format_report(report)
+    assert "NO collision" in sweep.format_report(report)
 
 
 def test_aggregate_counts_fast_against_ipopt():
