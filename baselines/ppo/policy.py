@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import time
 import zipfile
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.files import write_atomic
 from baselines.ppo.features import FollowerFeatures
 
 META_NAME = "formation_ppo.json"
@@ -30,8 +30,8 @@ SHIPPED_POLICY = SHIPPED_DIR / "paper2_follower_ppo.zip"
 def save_policy(model: Any, path: str | Path, meta: dict, obs_rms: Any = None) -> Path:
     """``model.save(path)`` plus the metadata member (and ``obs_rms`` mean/var/clip if given), atomically.
 
-    The whole zip, metadata included, is built in memory, written to ``<path>.partial`` and renamed onto ``path``:
-    an interruption at any moment leaves either the previous file or the complete new one, never a truncated one.
+    The whole zip, metadata included, is built in memory and written with ``baselines.files.write_atomic``: an
+    interruption at any moment leaves either the previous file or the complete new one, never a truncated one.
     """
     path = Path(path)
     if path.suffix != ".zip":
@@ -50,21 +50,6 @@ def save_policy(model: Any, path: str | Path, meta: dict, obs_rms: Any = None) -
     return path
 
 
-def write_atomic(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``<path>.partial``, flush it to disk, then rename it onto ``path`` (atomic on POSIX)."""
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    try:
-        with partial.open("wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
-    return path
-
-
 def policy_file_problem(path: str | Path) -> str | None:
     """Why ``path`` is not a complete saved policy (None if it is): not a zip, a bad CRC, members missing."""
     try:
@@ -79,6 +64,21 @@ def policy_file_problem(path: str | Path) -> str | None:
             json.loads(zf.read(META_NAME))
     except (OSError, zipfile.BadZipFile, ValueError, EOFError) as exc:
         return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+def policy_load_problem(path: str | Path) -> str | None:
+    """Why ``path`` is not a usable saved policy (None if it is): ``policy_file_problem``, then a trial
+    ``PPO.load``, which catches what a zip check cannot (a valid zip whose ``policy.pth`` or ``data`` is corrupt)."""
+    problem = policy_file_problem(path)
+    if problem is not None:
+        return problem
+    from stable_baselines3 import PPO
+
+    try:
+        PPO.load(path, device="cpu")
+    except Exception as exc:  # noqa: BLE001 - whatever stops it loading (UnpicklingError, RuntimeError ...) makes it unusable
+        return f"does not load ({type(exc).__name__}: {exc})"
     return None
 
 
