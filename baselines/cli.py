@@ -186,8 +186,11 @@ def bench_suite(quick: bool, controllers: str | None, conditions: str | None, ep
               help="--sweep: stop an episode held in formation for 2 s after t >= 8 s (said in the table header).")
 @click.option("--csv", "csv_path", default=None, type=click.Path(dir_okay=False, path_type=Path),
               help="--sweep: also write one CSV row per case and solver (flushed as they finish).")
+@click.option("--seed", "sweep_seed", default=0, show_default=True, type=click.IntRange(min=0),
+              help="--sweep: the seed of the nominal start the cases perturb (and of the episodes).")
 def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solvers: str, scenarios: tuple[str, ...],
-               case_filter: str | None, max_time: float, early_stop: bool, csv_path: Path | None) -> None:
+               case_filter: str | None, max_time: float, early_stop: bool, csv_path: Path | None,
+               sweep_seed: int) -> None:
     """Per-solve times of the fast NMPC and of plain IPOPT in the same run, and the leader's scaling in M.
 
     With --sweep: the region of attraction (issue 7): perturbed starts (attitude, velocity, displacement of the
@@ -219,7 +222,7 @@ def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solver
         raise click.BadParameter("no case matches --scenario / --case", param_hint="--case")
     click.echo(f"sweep: {len(cases)} cases x {len(chosen)} solvers", err=True)
     report = run_sweep(cases, chosen, max_time=max_time, early_stop=EarlyStop() if early_stop else None,
-                       csv_path=csv_path, echo=lambda m: click.echo(m, err=True))
+                       csv_path=csv_path, echo=lambda m: click.echo(m, err=True), seed=sweep_seed)
     click.echo(format_report(report))
     if csv_path is not None:
         click.echo(f"wrote {csv_path}")

@@ -287,3 +287,23 @@ def test_interrupted_sweep_reports_partial(monkeypatch, tmp_path):
     assert report.interrupted and report.planned == 3 and [r.case for r in report.results] == ["c0"]
     assert sweep.format_report(report).startswith("INTERRUPTED: only 1 of 3")
     assert [row["case"] for row in csv.DictReader(open(path))] == ["c0"]
+
+
+def test_sweep_seed_sets_the_nominal_start_and_the_episodes(monkeypatch):
+    pytest.importorskip("casadi")
+    seen = []
+
+    def record(case, solver, env, policies, nominal, max_time, early_stop, seed):
+        seen.append((nominal.copy(), seed))
+        raise KeyboardInterrupt  # enough: the sweep reports itself partial
+
+    monkeypatch.setattr(sweep, "fly_case", record)
+    case = sweep.SweepCase("nominal", "paper-2", "nominal", ())
+    for seed in (0, 7):
+        assert sweep.run_sweep([case], ("fast",), max_time=0.2, seed=seed).interrupted
+    (start0, s0), (start7, s7) = seen
+    assert (s0, s7) == (0, 7)
+    env = formation_env.parallel_env("paper-2")
+    env.reset(seed=7)
+    np.testing.assert_array_equal(start7, env.true_states())
+    assert not np.array_equal(start0, start7)  # another displaced start of the followers

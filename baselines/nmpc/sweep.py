@@ -339,7 +339,8 @@ class _Flight:
     wall_s: float
 
 
-def _fly(env, policies: dict, states0: np.ndarray, steps_max: int, early_stop: EarlyStop | None) -> _Flight:
+def _fly(env, policies: dict, states0: np.ndarray, steps_max: int, early_stop: EarlyStop | None,
+         seed: int = 0) -> _Flight:
     base = getattr(env, "unwrapped", env)
     agents = list(base.possible_agents)
     delta = base.scenario.delta
@@ -348,7 +349,7 @@ def _fly(env, policies: dict, states0: np.ndarray, steps_max: int, early_stop: E
         if hasattr(policy, "reset"):
             policy.reset()
     t0 = time.perf_counter()
-    obs, infos = env.reset(seed=0, options={"initial_states": states0})
+    obs, infos = env.reset(seed=seed, options={"initial_states": states0})
     errors = [[infos[a]["formation_error"] for a in agents[1:]]]
     tilts = [tilt_deg(base.true_states())]
     good = [True]  # per step: every agent's status good (row 0 = reset)
@@ -389,13 +390,13 @@ def _time_to_formation(flight: _Flight, delta: float) -> float:
 
 
 def fly_case(case: SweepCase, solver: str, env, policies: dict, nominal: np.ndarray, max_time: float = 20.0,
-             early_stop: EarlyStop | None = EarlyStop()) -> CaseResult:
+             early_stop: EarlyStop | None = EarlyStop(), seed: int = 0) -> CaseResult:
     """Fly one case in closed loop on ``env`` (built with ``max_cycles > max_time / delta``) and judge it."""
     base = getattr(env, "unwrapped", env)
     scenario = base.scenario
     agents = list(base.possible_agents)
     states0 = case.initial_states(nominal, scenario)
-    flight = _fly(env, policies, states0, int(round(max_time / scenario.delta)), early_stop)
+    flight = _fly(env, policies, states0, int(round(max_time / scenario.delta)), early_stop, seed)
     ttf = _time_to_formation(flight, scenario.delta)
     all_stats = [s for a in agents for s in flight.stats[a]]
     lead_ms = 1e3 * np.array([s["solve_time"] for s in flight.stats[agents[0]] if "solve_time" in s])
@@ -438,8 +439,12 @@ class SweepReport:
 
 def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipopt"), max_time: float = 20.0,
               early_stop: EarlyStop | None = EarlyStop(), csv_path: str | Path | None = None,
-              echo: Callable[[str], None] | None = None, env_options: dict | None = None) -> SweepReport:
+              echo: Callable[[str], None] | None = None, env_options: dict | None = None,
+              seed: int = 0) -> SweepReport:
     """Fly every case with every solver; CSV rows (``CSV_FIELDS``) are written and flushed as cases finish.
+
+    ``seed``: the nominal start every case perturbs is ``env.reset(seed=seed)``'s, and the episodes reset with it
+    (0, the default, is the sweep of the README; another seed gives another displaced start of the followers).
 
     An interrupt (Ctrl-C) ends the sweep early: the report then holds the runs finished so far and says so
     (``interrupted``), and the CSV keeps their rows."""
@@ -465,12 +470,12 @@ def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipo
                 t0 = time.perf_counter()
                 policies = make_policies(env, solver=solver)
                 build_s[solver] += time.perf_counter() - t0
-                env.reset(seed=0)
+                env.reset(seed=seed)
                 flights[solver] = (env, policies, env.unwrapped.true_states())
             for case in (c for c in cases if c.scenario == scenario):
                 for solver in solvers:
                     env, policies, nominal = flights[solver]
-                    result = fly_case(case, solver, env, policies, nominal, max_time, early_stop)
+                    result = fly_case(case, solver, env, policies, nominal, max_time, early_stop, seed)
                     wall_s[solver] += result.wall_s
                     results.append(result)
                     if writer is not None:
