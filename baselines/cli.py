@@ -128,6 +128,23 @@ def bench_env(seconds: float, batched: bool) -> None:
     click.echo(run_env_bench(seconds, batched=batched))
 
 
+@bench.command("torchrl")
+@click.option("--seconds", default=8.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+              help="Timing budget per batch size (both sides, alternating).")
+@click.option("--scenario", default="paper-2", show_default=True, help="Built-in scenario.")
+def bench_torchrl(seconds: float, scenario: str) -> None:
+    """Agent-steps/s of the native TorchRL env's rollout against the bare vector_env step at E = 1 and 1024, and
+    their ratio, in the same run (needs the torchrl extra)."""
+    try:
+        from baselines.bench_torchrl import run_torchrl_bench
+
+        text = run_torchrl_bench(seconds, scenario)
+    except ImportError as exc:
+        raise click.ClickException(f"bench torchrl needs torchrl: pip install 'formation-env[torchrl]' ({exc})"
+                                   ) from exc
+    click.echo(text)
+
+
 @bench.command("nmpc")
 @click.option("--steps", default=200, show_default=True, help="Closed-loop steps per controller.")
 @click.option("--quick", is_flag=True, help="Fewer steps and followers (smoke test); with --sweep: issue 7's starts.")

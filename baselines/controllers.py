@@ -349,3 +349,27 @@ register("ppo-robust", _make_ppo_robust, missing=_robust_missing,
 register("rllib", _make_rllib, path="required", own_leader=True, missing=_rllib_missing,
          description="RLlib PPO team: rllib:DIR, a checkpoint or run folder of `formation-env rllib train` (its "
          "learned leader, or the fixed leader it was trained with)")
+
+
+# ---------------------------------------------------------------- benchmarl:DIR (baselines/benchmarl, issue 19)
+
+
+def _benchmarl_missing() -> str | None:
+    if importlib.util.find_spec("benchmarl") is None or importlib.util.find_spec("torchrl") is None:
+        return "BenchMARL is not installed (pip install 'formation-env[benchmarl]', see .ci/benchmarl)"
+    return None
+
+
+def _make_benchmarl(env: Any, path: str | None, leader: LeaderFactory) -> dict[str, Policy]:
+    """``baselines.benchmarl.policy.make_benchmarl_policies``: the run's learned leader and followers."""
+    problem = _benchmarl_missing()
+    if problem is not None:
+        raise RuntimeError(f"the benchmarl controller needs {problem}")
+    from baselines.benchmarl.policy import make_benchmarl_policies
+
+    return make_benchmarl_policies(env, path)
+
+
+register("benchmarl", _make_benchmarl, path="required", own_leader=True, missing=_benchmarl_missing,
+         description="a BenchMARL team (MAPPO, IPPO, ...): benchmarl:DIR, an experiment folder of "
+         "`python -m baselines.benchmarl.run` (its learned leader and followers)")
