@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 
+import baselines.benchmarl  # noqa: F401  (torchrl compatibility, before benchmarl)
 from baselines.benchmarl.task import CONF_DIR, register
 
 
