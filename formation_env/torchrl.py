@@ -89,8 +89,8 @@ class FormationTorchRLEnv(EnvBase):
     def __init__(self, scenario: str | Scenario = "paper-2", num_envs: int = 1, device: str | torch.device = "cpu",
                  infos: Sequence[str] | str = DEFAULT_INFOS, state: bool = True, seed: int | None = None,
                  **options: Any) -> None:
-        if "copy" in options or "seed" in options:
-            raise ValueError(f"unknown option(s) {sorted(k for k in options if k in ('copy', 'seed'))}")
+        if "copy" in options:  # the tensors handed out are views of the world's new arrays of every step
+            raise ValueError("copy is not an option of FormationTorchRLEnv (its tensors never alias a later step's)")
         self.venv = FormationVectorEnv(scenario, num_envs, **options)
         super().__init__(device=device, batch_size=torch.Size([self.venv.num_envs]))
         self.world = self.venv.world
