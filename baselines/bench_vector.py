@@ -6,12 +6,20 @@ seeded generator in the ``random-small`` regime of the plain rows (uniform in [-
 reference is a Python loop over ``parallel_env`` copies (one dict per step each; 64 copies, so that even a short
 budget covers many episodes and reaches the steady rate of resets; more copies only make the loop slower), timed
 in the same process, so the ratio holds even on a busy machine; the load average is printed beside it, and
-``cpu-ns/ag`` is the process CPU time (all threads) per agent-step, which a shared machine inflates less.
+``cpu-ns/ag`` is the process CPU time (all threads) per agent-step, which a shared machine inflates less. The last
+rows time ``vector_env("paper-2", 64)`` (the parallel kernel) in fresh processes with and without ``import torch``
+before ``import formation_env``, alternated, and print the ratio of the medians (``formation_env.world``,
+"Threads": torch's OpenMP pool once made it 10x slower).
 """
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import os
+import statistics
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
 
@@ -22,6 +30,7 @@ from formation_env.formations import ring_scenario
 
 SCALE = 0.05
 LOOP_COPIES = 64  # the loop's rate per agent-step does not grow with more copies; 64 reach the steady reset rate
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout the child processes import
 
 
 @dataclass
@@ -97,6 +106,56 @@ def time_loop(scenario, n_copies: int, seconds: float, scale: float = SCALE) -> 
                               (time.process_time() - cpu) / steps)
 
 
+TORCH_CASE = ("paper-2", 64)  # the batched step (parallel kernel, E >= 32) that torch's OpenMP pool slowed 10x
+_TORCH_CHILD = """
+import json, sys
+if sys.argv[1] == "torch":
+    import torch  # noqa: F401 - first, as an RL program does
+from baselines.bench_vector import time_vector
+row = time_vector(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))
+import numba
+print(json.dumps({"rate": row.agent_steps_per_s, "layer": numba.threading_layer()}))
+"""
+
+
+def time_with_and_without_torch(seconds: float, rounds: int = 3) -> dict[str, list[float]] | str:
+    """``vector_env(*TORCH_CASE)`` agent-steps/s in fresh processes, without and with ``import torch`` before
+    ``import formation_env``, alternated ``rounds`` times; returns the rates per case (``"without"``, ``"with"``)
+    and the threading layer numba ran (``"layer"``), or why it could not run."""
+    if importlib.util.find_spec("torch") is None:
+        return "torch is not installed"
+    rates: dict[str, list] = {"without": [], "with": [], "layer": []}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [_ROOT, os.environ.get("PYTHONPATH")]))}
+    for _ in range(rounds):
+        for case, arg in (("without", "none"), ("with", "torch")):
+            out = subprocess.run([sys.executable, "-c", _TORCH_CHILD, arg, *map(str, TORCH_CASE), str(seconds)],
+                                 capture_output=True, text=True, env=env, check=False)
+            if out.returncode != 0:
+                return f"the {case}-torch process failed: {out.stderr.strip().splitlines()[-1:]}"
+            result = json.loads(out.stdout.strip().splitlines()[-1])
+            rates[case].append(result["rate"])
+            rates["layer"].append(result["layer"])
+    return rates
+
+
+def torch_lines(seconds: float, rounds: int = 3) -> list[str]:
+    """The benchmark rows of ``time_with_and_without_torch``: each run, the medians and their ratio."""
+    name, e = TORCH_CASE
+    head = (f"with import torch first (vector_env {name} x{e}, fresh processes, alternated, {rounds} each; "
+            f"load average {os.getloadavg()[0]:.2f}):")
+    rates = time_with_and_without_torch(seconds, rounds)
+    if isinstance(rates, str):
+        return [head, f"  not run: {rates}"]
+    med = {case: statistics.median(rates[case]) for case in ("without", "with")}
+    lines = [head]
+    for case in ("without", "with"):
+        runs = " ".join(f"{r:,.0f}" for r in rates[case])
+        lines.append(f"  {case + ' torch':14s} median {med[case]:12,.0f} agent-steps/s  (runs: {runs})")
+    lines.append(f"  ratio with/without torch: {med['with'] / med['without']:.2f}  (numba threading layer: "
+                 f"{', '.join(sorted(set(rates['layer'])))})")
+    return lines
+
+
 def _line(row: BatchedRow, ref: BatchedRow | None = None) -> str:
     ratio = f"{row.agent_steps_per_s / ref.agent_steps_per_s:8.1f}x" if ref is not None else "        -"
     return (f"{row.name:40s} {row.formations * row.agents:7d} {row.steps_per_s:10,.1f} {row.agent_steps_per_s:14,.0f} "
@@ -107,8 +166,9 @@ HEADER = (f"{'batched (wall time, random-small)':40s} {'agents':>7s} {'steps/s':
           f"{'ns/agent':>9s} {'cpu-ns/ag':>9s} {'resets':>7s} {'vs loop':>9s}")
 
 
-def run_vector_bench(seconds: float = 3.0) -> str:
-    """The batched rows: headline (paper-5 x 1024 against the loop), cost as B and M grow, 50 followers."""
+def run_vector_bench(seconds: float = 3.0, torch_rounds: int = 3) -> str:
+    """The batched rows: headline (paper-5 x 1024 against the loop), cost as B and M grow, 50 followers, and the
+    step with and without torch imported first (``torch_rounds`` alternated pairs of processes; 0 skips them)."""
     load = os.getloadavg()[0]
     lines = ["", f"load average at start: {load:.2f} on {os.cpu_count()} cores (the machine may be shared)", HEADER]
     loop = time_loop("paper-5", LOOP_COPIES, seconds)
@@ -128,6 +188,8 @@ def run_vector_bench(seconds: float = 3.0) -> str:
     lines.append("50 followers (ring_scenario(50)) in both envs:")
     lines += [_line(single), _line(time_vector(ring50, 1, seconds), single), _line(time_vector(ring50, 64, seconds),
                                                                                   single)]
+    if torch_rounds > 0:
+        lines += torch_lines(seconds, torch_rounds)
     lines.append(f"headline: paper-5 x 1024: {headline.agent_steps_per_s:,.0f} agent-steps/s, "
                  f"{headline.agent_steps_per_s / loop.agent_steps_per_s:.1f}x the parallel_env loop (same run)")
     return "\n".join(lines)

@@ -55,19 +55,24 @@ def env(scenario: str | Scenario = "paper-2", max_cycles: int | None = None,
 
 def vector_env(scenario: str | Scenario = "paper-2", num_envs: int = 1, max_cycles: int | None = None,
                seed: int | None = None, parallel: bool = True, copy: bool = True,
+               autoreset_mode: str = "same_step", render_mode: str | None = None,
                **options: Any) -> FormationVectorEnv:
     """``num_envs`` formations in one batched world (see ``FormationVectorEnv``): formation e flies like
-    ``parallel_env(scenario, ...)`` after ``reset(seed=seed + e)``; finished formations reset automatically.
-    ``copy=False`` returns the env's own buffers, overwritten by the next step (no allocation per step)."""
+    ``parallel_env(scenario, ...)`` after ``reset(seed=seed + e)``; finished formations reset automatically
+    (``autoreset_mode``: Gymnasium's ``"same_step"`` (default) or ``"next_step"``). ``copy=False`` returns the env's
+    own buffers, overwritten by the next step (no allocation per step). ``render_mode="rgb_array"``: ``render()``."""
     return FormationVectorEnv(scenario, num_envs, max_cycles=max_cycles, seed=seed, parallel=parallel, copy=copy,
-                              **options)
+                              autoreset_mode=autoreset_mode, render_mode=render_mode, **options)
 
 
 def follower_vector_env(scenario: str | Scenario = "paper-2", num_envs: int = 1, leader: Any = "hover",
-                        max_cycles: int | None = None, seed: int | None = None, **options: Any) -> FollowerVectorEnv:
+                        max_cycles: int | None = None, seed: int | None = None, autoreset_mode: str = "same_step",
+                        render_mode: str | None = None, **options: Any) -> FollowerVectorEnv:
     """The followers of ``vector_env(...)`` as a ``gymnasium.vector.VectorEnv`` of ``num_envs * M`` slots, with a
-    fixed batched leader policy (``"hover"`` or ``obs (E, n_L) -> actions (E, 4)``)."""
-    return vector_env(scenario, num_envs, max_cycles=max_cycles, seed=seed, **options).follower_view(leader)
+    fixed batched leader policy (``"hover"`` or ``obs (E, n_L) -> actions (E, 4)``); ``autoreset_mode`` and
+    ``render_mode`` as ``vector_env``'s (``"next_step"`` for Gymnasium's observation wrappers)."""
+    return vector_env(scenario, num_envs, max_cycles=max_cycles, seed=seed, autoreset_mode=autoreset_mode,
+                      render_mode=render_mode, **options).follower_view(leader)
 
 
 __all__ = [

@@ -359,15 +359,13 @@ class FormationParallelEnv(ParallelEnv):
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
         self._require_reset("render()")
-        if self._renderer is None:
-            from formation_env.rendering import FormationRenderer
+        from formation_env.rendering import FormationRenderer, draw_formation
 
+        if self._renderer is None:
             self._renderer = FormationRenderer(self.render_mode, self.scenario.sensing_radius, self.n_followers,
                                                fps=self.metadata["render_fps"])
-        positions = np.clip(np.nan_to_num(self._states[:, 0:3], nan=0.0), -STATE_BOUNDS[:3], STATE_BOUNDS[:3])
-        slots = positions[0] - self.scenario.chi_hat_FL_array
-        dist = np.linalg.norm(positions[1:] - positions[0], axis=1)
-        return self._renderer.render(positions, slots, self.time, dist <= self.scenario.sensing_radius)
+        return draw_formation(self._renderer, self._states, self.scenario.chi_hat_FL_array,
+                              self.scenario.sensing_radius, self.time)
 
     def close(self) -> None:
         if self._renderer is not None:

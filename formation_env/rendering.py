@@ -4,7 +4,9 @@ Matplotlib is an optional dependency (``pip install formation-env[render]``). It
 ``import formation_env`` and ``render_mode=None`` work without it.
 
 The renderer is stateless with respect to the simulation: it is fed arrays every frame
-(:meth:`FormationRenderer.render`) and only keeps bounded per-agent position trails.
+(:meth:`FormationRenderer.render`) and only keeps bounded per-agent position trails. :func:`draw_formation` turns a
+formation's true states into one frame (the single definition of what is drawn, used by ``parallel_env.render`` and
+by the batched envs); :class:`BatchRenderer` does it for the formations of a ``vector_env``, one renderer each.
 """
 
 from __future__ import annotations
@@ -12,14 +14,15 @@ from __future__ import annotations
 import importlib.util
 import os
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
-__all__ = ["RENDER_MODES", "FormationRenderer", "record_episode", "save_video"]
+__all__ = ["RENDER_MODES", "BatchRenderer", "FormationFrames", "FormationRenderer", "draw_formation", "record_episode",
+           "save_video"]
 
 #: Render modes accepted by :class:`FormationRenderer` (``None`` is also accepted: draw nothing).
 RENDER_MODES: tuple[str, ...] = ("human", "rgb_array")
@@ -338,6 +341,103 @@ class FormationRenderer:
             half[0] = half[1] / ratio
         self._ax.set_xlim(centre[0] - half[0], centre[0] + half[0])
         self._ax.set_ylim(centre[1] - half[1], centre[1] + half[1])
+
+
+def draw_formation(renderer: FormationRenderer, states: np.ndarray, chi_hat_FL: np.ndarray, sensing_radius: float,
+                   t: float) -> np.ndarray | None:
+    """One frame of a formation from its true states: positions (non-finite ones drawn at 0, all clipped to the
+    state bounds), the slots ``p_L - chi_hat_FL`` and the links within the sensing radius.
+
+    Args:
+        renderer: the formation's renderer (its trails grow by this frame).
+        states: true states (M + 1, 13) [SI], row 0 the leader.
+        chi_hat_FL: desired offsets (M, 3) [m].
+        sensing_radius: the leader's sensing radius r [m].
+        t: simulated time [s] (the title).
+
+    Returns:
+        ``renderer.render(...)``: a uint8 (H, W, 3) frame in ``rgb_array`` mode, else None.
+    """
+    from formation_env.termination import STATE_BOUNDS
+
+    positions = np.clip(np.nan_to_num(states[:, 0:3], nan=0.0), -STATE_BOUNDS[:3], STATE_BOUNDS[:3])
+    slots = positions[0] - chi_hat_FL
+    dist = np.linalg.norm(positions[1:] - positions[0], axis=1)
+    return renderer.render(positions, slots, t, dist <= sensing_radius)
+
+
+class FormationFrames(Sequence):
+    """The frames of one ``render()`` of a batched env, drawn when first read (a ``Sequence`` of uint8 (H, W, 3)).
+
+    Item i is the frame of formation ``i // repeat``, drawn from the states of the ``render()`` call (a snapshot),
+    once: the ``repeat`` items of one formation (the follower slots of the follower view) are the same array.
+    Reading only item 0 (``RecordVideo(..., record_first_only=True)``) draws one formation.
+    """
+
+    def __init__(self, draw: Callable[[int], np.ndarray], n_formations: int, repeat: int = 1) -> None:
+        self._draw, self._n, self._repeat = draw, int(n_formations), int(repeat)
+        self._frames: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return self._n * self._repeat
+
+    def __getitem__(self, index: int | slice) -> np.ndarray | list[np.ndarray]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        i = int(index) + len(self) if int(index) < 0 else int(index)
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame index {index} out of range for {len(self)} frames")
+        b = i // self._repeat
+        if b not in self._frames:
+            self._frames[b] = self._draw(b)
+        return self._frames[b]
+
+
+class BatchRenderer:
+    """``rgb_array`` frames of the B formations of a batched world, one :class:`FormationRenderer` per formation
+    (created when that formation is first drawn; each holds one matplotlib figure).
+
+    A formation's trails restart when its step counter is below the one of its previous frame (a new episode).
+
+    Args:
+        n_formations: B.
+        sensing_radius: the leader's sensing radius r [m].
+        chi_hat_FL: desired offsets (M, 3) [m].
+        delta: control period [s] (time = k * delta).
+        fps: frames per second (recorded in the renderers).
+    """
+
+    def __init__(self, n_formations: int, sensing_radius: float, chi_hat_FL: np.ndarray, delta: float,
+                 fps: int = 20) -> None:
+        _import_matplotlib()
+        self.n_formations = int(n_formations)
+        self.sensing_radius = float(sensing_radius)
+        self.chi_hat_FL = np.asarray(chi_hat_FL, dtype=np.float64)
+        self.delta, self.fps = float(delta), fps
+        self._renderers: dict[int, FormationRenderer] = {}
+        self._last_k = np.full(self.n_formations, -1, dtype=np.int64)
+
+    def frames(self, states: np.ndarray, k: np.ndarray, repeat: int = 1) -> FormationFrames:
+        """The frames of the states (B, M + 1, 13) at steps k (B,) (both copied now), each drawn when read."""
+        states, k = np.array(states, dtype=np.float64), np.array(k, dtype=np.int64)
+        return FormationFrames(lambda b: self._draw(b, states[b], int(k[b])), self.n_formations, repeat)
+
+    def _draw(self, b: int, states: np.ndarray, k: int) -> np.ndarray:
+        renderer = self._renderers.get(b)
+        if renderer is None:
+            renderer = self._renderers[b] = FormationRenderer("rgb_array", self.sensing_radius, len(self.chi_hat_FL),
+                                                              fps=self.fps)
+        if k < self._last_k[b]:
+            renderer.reset()
+        self._last_k[b] = k
+        return draw_formation(renderer, states, self.chi_hat_FL, self.sensing_radius, k * self.delta)
+
+    def close(self) -> None:
+        """Close every figure (drawing again reopens them)."""
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
+        self._last_k[:] = -1
 
 
 def _legend_bitmap(handles: list[Any]) -> np.ndarray:

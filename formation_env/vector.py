@@ -24,18 +24,33 @@ followers are in the team: with the option ``failure_follower`` a follower fails
 (E, M) is True in that step); from then on its reward is 0, its action is ignored and its observation and infos
 are not meaningful, until its formation resets.
 
-## Autoreset: Gymnasium's ``SAME_STEP`` mode
-A formation whose episode ends in a step is reset inside that same step: the returned ``obs`` and ``infos`` rows of
-that formation are the first of its next episode, while ``rewards``, ``terminated`` and ``truncated`` belong to the
-step that ended it. Then (only in steps where some formation ended) ``infos`` also holds
+## Autoreset: Gymnasium's ``SAME_STEP`` mode (default) or ``NEXT_STEP`` (``autoreset_mode="next_step"``)
+``SAME_STEP``: a formation whose episode ends in a step is reset inside that same step: the returned ``obs`` and
+``infos`` rows of that formation are the first of its next episode, while ``rewards``, ``terminated`` and
+``truncated`` belong to the step that ended it. Then (only in steps where some formation ended) ``infos`` also holds
 
 * ``final_obs``: ``{"leader": (E, n_L), "followers": (E, M, n_F)}``, the observations the step reached, in the rows
   of the formations that ended (the other rows are zero);
 * ``final_info``: the infos dict (same keys) of the step, in the same rows;
 * ``_final_obs``, ``_final_info``: bool (E,), which formations ended (Gymnasium's mask convention).
 
-``metadata["autoreset_mode"]`` says so (``gymnasium.vector.AutoresetMode.SAME_STEP``). An autoreset does not
-re-seed: each formation continues its own generator, like ``parallel_env.reset()`` without a seed.
+``NEXT_STEP`` (as Gymnasium's ``SyncVectorEnv`` default): the step that ends an episode returns that step's own
+``obs`` and ``infos`` rows (no ``final_obs``); the formation stays at its final state (``true_states``,
+``render``) until the next ``step``, which resets it and returns its first observation and reset infos, with reward
+0 and ``terminated`` / ``truncated`` False; the actions given to it in that step are ignored (they must still be
+finite, and their ``action_clipped`` reads False). Gymnasium's observation wrappers (``NormalizeObservation``,
+``TransformObservation``, ``DtypeObservation``, ``FlattenObservation``) need this mode. Both modes fly the same
+episodes (same starts, transitions and draws from each formation's generator, bit for bit): only the delivery
+differs (``tests/test_vector_modes.py``).
+
+``metadata["autoreset_mode"]`` says which (``gymnasium.vector.AutoresetMode``). An autoreset does not re-seed: each
+formation continues its own generator, like ``parallel_env.reset()`` without a seed.
+
+## Rendering
+``render_mode="rgb_array"``: ``render()`` returns a ``Sequence`` of E frames, uint8 (H, W, 3), formation e's the one
+of ``parallel_env.render`` (``formation_env.rendering.draw_formation``), each drawn when first read (reading item 0
+draws one formation), from the states at the call; the follower view returns E * M items (slot e * M + j shows
+formation e), so ``gymnasium.wrappers.vector.RecordVideo(view, ..., record_first_only=True)`` records formation 0.
 
 ## Buffers (``copy``)
 With ``copy=True`` (default) every ``reset`` and ``step`` returns new arrays. With ``copy=False`` they return the
@@ -67,10 +82,15 @@ from gymnasium.vector.utils import batch_space
 from formation_env import actions as act
 from formation_env.config import EnvConfig
 from formation_env.observations import ObservationLayout
+from formation_env.rendering import BatchRenderer, FormationFrames
 from formation_env.scenarios import Scenario, make_scenario
 from formation_env.world import FormationWorld
 
 LeaderPolicy = Callable[[np.ndarray], np.ndarray]
+AUTORESET_MODES = {"same_step": AutoresetMode.SAME_STEP, "next_step": AutoresetMode.NEXT_STEP}
+"""The autoreset modes offered (by name; the ``AutoresetMode`` members and their values are accepted too)."""
+VECTOR_RENDER_MODES = ("rgb_array",)
+RENDER_FPS = 20  # frames per second of a recording (as parallel_env's metadata)
 
 
 class FormationVectorEnv:
@@ -87,13 +107,19 @@ class FormationVectorEnv:
             next ``step`` or ``reset`` (as Gymnasium's ``SyncVectorEnv(copy=False)``): no allocation per step, for a
             training loop that consumes each step's arrays before the next (``final_obs`` / ``final_info`` are
             copies either way). Copy what you keep.
+        autoreset_mode: ``"same_step"`` (default) or ``"next_step"`` (or the ``gymnasium.vector.AutoresetMode``
+            member), see the module docstring.
+        render_mode: None (default) or ``"rgb_array"`` (``render()``, module docstring).
         **options: the fields of ``EnvConfig`` (unknown names are rejected).
     """
 
-    metadata = {"name": "formation_vector_v0", "autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata = {"name": "formation_vector_v0", "autoreset_mode": AutoresetMode.SAME_STEP,
+                "render_modes": list(VECTOR_RENDER_MODES), "render_fps": RENDER_FPS}
 
     def __init__(self, scenario: str | Scenario = "paper-2", num_envs: int = 1, max_cycles: int | None = None,
-                 seed: int | None = None, parallel: bool = True, copy: bool = True, **options: Any) -> None:
+                 seed: int | None = None, parallel: bool = True, copy: bool = True,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.SAME_STEP, render_mode: str | None = None,
+                 **options: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
@@ -124,6 +150,17 @@ class FormationVectorEnv:
         self._clipped = np.zeros((self.num_envs, m + 1), dtype=np.bool_)  # copy=False: the one flags buffer
         self._views: tuple[dict, dict, dict] | None = None  # copy=False: obs, rewards, infos views, built once
         self.closed = False
+        self._init_modes(autoreset_mode, render_mode)
+
+    def _init_modes(self, autoreset_mode: str | AutoresetMode, render_mode: str | None) -> None:
+        """The autoreset and render modes (module docstring); the instance's own ``metadata`` records them."""
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        if render_mode is not None and render_mode not in VECTOR_RENDER_MODES:
+            raise ValueError(f"render_mode must be one of {list(VECTOR_RENDER_MODES)} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self._pending = np.empty(0, dtype=np.int64)  # NEXT_STEP: the formations to reset in the next step
+        self._renderer: BatchRenderer | None = None
 
     # ------------------------------------------------------------------ helpers
 
@@ -157,6 +194,7 @@ class FormationVectorEnv:
                 world.seed(e, s)
         world.reset_formations(np.arange(self.num_envs))
         self._started = True
+        self._pending = np.empty(0, dtype=np.int64)
         clipped = np.zeros((self.num_envs, self.n_followers + 1), dtype=bool) if self.copy else self._clipped
         clipped[...] = False
         obs, _, infos = self._outputs(clipped)
@@ -181,6 +219,8 @@ class FormationVectorEnv:
         if not self._started:
             raise RuntimeError("step() called before reset(); call reset() first")
         clipped = self._validated_actions(actions)
+        if self.autoreset_mode is AutoresetMode.NEXT_STEP:
+            return self._step_next(clipped)
         world = self.world
         n_ended = world.step(self._action_rows)  # the rewards and flags too, in the compiled step
         obs, rewards, infos = self._outputs(clipped)
@@ -192,8 +232,46 @@ class FormationVectorEnv:
             final_info = {key: _rows_of(value, ended) for key, value in infos.items()}
             world.reset_formations(ended, fresh_outputs=False)  # writes the new episodes' rows into obs, infos
             clipped[ended] = False
+            if world.plant.failure_follower:  # active / failed are copies: take the new episodes' rows
+                infos.update(self._team_infos())
             infos.update(final_obs=final_obs, final_info=final_info, _final_obs=done, _final_info=done.copy())
         return obs, rewards, terminated, truncated, infos
+
+    def _step_next(self, clipped: np.ndarray):
+        """``step`` in the ``NEXT_STEP`` mode. The formations that ended in the previous step are reset here, with
+        the draws a ``SAME_STEP`` autoreset would have made there: each one's generator is saved, the formation is
+        reset so that the batched step has a valid state to step (that step of it is discarded), then its generator
+        is restored and it is reset again, with reward 0 and no end flags (so the same episodes in both modes)."""
+        world, pending = self.world, self._pending
+        if pending.size:
+            saved = [world.rngs[b].bit_generator.state for b in pending.tolist()]
+            world.reset_formations(pending)  # a state to step from (new output arrays: the last step's keep theirs)
+        world.step(self._action_rows)
+        if pending.size:
+            for b, state in zip(pending.tolist(), saved):
+                world.rngs[b].bit_generator.state = state
+            world.reset_formations(pending, fresh_outputs=False)  # the autoreset itself: writes their rows
+            world.reward[pending] = 0.0
+            world.terminated[pending] = world.truncated[pending] = False
+            clipped[pending] = False
+        obs, rewards, infos = self._outputs(clipped)
+        self._pending = np.flatnonzero(world.terminated | world.truncated)
+        return obs, rewards, world.terminated, world.truncated, infos
+
+    def render(self) -> FormationFrames | None:
+        """The E frames of the formations now (module docstring), or None (with a warning) without a render mode."""
+        return self._frames(1)
+
+    def _frames(self, repeat: int) -> FormationFrames | None:
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
+            return None
+        if not self._started:
+            raise RuntimeError("render() called before reset(); call reset() first")
+        if self._renderer is None:
+            sc = self.scenario
+            self._renderer = BatchRenderer(self.num_envs, sc.sensing_radius, sc.chi_hat_FL_array, sc.delta, RENDER_FPS)
+        return self._renderer.frames(self.world.states, self.world.k, repeat)
 
     def _observations(self) -> dict[str, np.ndarray]:
         return {"leader": self.world.leader_obs, "followers": self.world.follower_obs}
@@ -264,6 +342,9 @@ class FormationVectorEnv:
         return FollowerVectorEnv(self, leader)
 
     def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         self.closed = True
 
     def __repr__(self) -> str:
@@ -276,12 +357,14 @@ class FollowerVectorEnv(gymnasium.vector.VectorEnv):
     Slot ``e * M + j`` is ``follower_{j+1}`` of formation e (one shared policy, parameter sharing); the leader of
     every formation flies a fixed batched policy, ``leader(obs (E, n_L)) -> actions (E, 4)`` (``"hover"``: zeros).
     Observations (E * M, n_F) float32, rewards (E * M,), terminated / truncated (E * M,) (a formation's followers
-    end together), infos a dict of (E * M,) arrays (per-formation values repeated per follower). Autoreset:
-    ``SAME_STEP``, like the vector env; ``infos["final_obs"]`` is then an (E * M, n_F) array (rows valid where
-    ``infos["_final_obs"]``).
+    end together), infos a dict of (E * M,) arrays (per-formation values repeated per follower). Autoreset: the
+    vector env's mode (``metadata["autoreset_mode"]``); in ``SAME_STEP`` ``infos["final_obs"]`` is an (E * M, n_F)
+    array (rows valid where ``infos["_final_obs"]``). ``render()`` (the vector env's ``render_mode``): E * M frames,
+    slot e * M + j showing formation e (module docstring).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": list(VECTOR_RENDER_MODES),
+                "render_fps": RENDER_FPS}
 
     def __init__(self, venv: FormationVectorEnv, leader: str | LeaderPolicy = "hover") -> None:
         if leader == "hover":
@@ -290,6 +373,8 @@ class FollowerVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"leader must be 'hover' or a callable obs (E, n_L) -> actions (E, 4), got {leader!r}")
         self.venv = venv
         self.leader = leader
+        self.metadata = {**type(self).metadata, "autoreset_mode": venv.autoreset_mode}
+        self.render_mode = venv.render_mode
         self.n_followers = venv.n_followers
         self.num_envs = venv.num_envs * venv.n_followers
         self.single_observation_space = venv.layouts["followers"].space()
@@ -328,6 +413,10 @@ class FollowerVectorEnv(gymnasium.vector.VectorEnv):
         m = self.n_followers
         return {k: v.reshape(-1) if v.ndim == 2 else np.repeat(v, m) for k, v in infos.items()}
 
+    def render(self) -> FormationFrames | None:
+        """E * M frames (slot e * M + j: formation e), each formation drawn when one of its slots is first read."""
+        return self.venv._frames(self.n_followers)
+
     def close_extras(self, **kwargs: Any) -> None:
         self.venv.close()
 
@@ -342,6 +431,16 @@ def _action_array(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
     if a.dtype != np.float32 and a.dtype != np.float64:
         a = a.astype(np.float64)
     return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+
+
+def _autoreset_mode(value: str | AutoresetMode) -> AutoresetMode:
+    """The ``AutoresetMode`` of ``"same_step"`` / ``"next_step"``, a member or its value; raises ValueError."""
+    by_name = {**AUTORESET_MODES, **{m.value: m for m in AUTORESET_MODES.values()}}
+    mode = value if isinstance(value, AutoresetMode) else by_name.get(value) if isinstance(value, str) else None
+    if mode not in AUTORESET_MODES.values():
+        raise ValueError(f"autoreset_mode must be one of {list(AUTORESET_MODES)} (or the AutoresetMode members), "
+                         f"got {value!r}")
+    return mode
 
 
 def _rows_of(array: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -17,6 +17,19 @@ package (``dynamics._step_batch``, ``actions._action_to_input_rows``, ``sensing.
 with B = ``num_envs``. Random draws (start states, message loss, sensing noise) come from each formation's own
 generator in the same order as a single env, so formation b flies bit for bit like a ``parallel_env`` seeded alike.
 
+Threads: the parallel kernels run on numba's ``workqueue`` threading layer (``THREADING_LAYER``, set before the first
+parallel call unless the user chose a layer with ``NUMBA_THREADING_LAYER`` or ``numba.config.THREADING_LAYER``).
+numba's default, OpenMP (``omp``), binds its loop to whichever libgomp the process holds in its global scope, and
+``import torch`` puts torch's own ``torch/lib/libgomp.so.1`` there (``LD_DEBUG=bindings`` shows numba's ``omppool``
+bound to it): the step then ran in torch's OpenMP pool, which read its wait policy at ``import torch``, before this
+module could set ``OMP_WAIT_POLICY=PASSIVE``, and spin-waited. On the shared 2-core machine, loaded, that made
+``vector_env("paper-2", 64)`` 14x slower with torch imported first (10.8k against 157k agent-steps/s, alternated
+runs; ``OMP_WAIT_POLICY=PASSIVE`` in the shell restored it). ``workqueue`` is numba's own pthread pool, no OpenMP:
+its idle threads block, and no import order hands it to another runtime; without torch it was as fast as ``omp``
+with passive waiting. Its limits (no nested parallelism, no concurrent launches from two threads) do not bind here:
+the kernels hold the GIL and call no parallel code. ``formation-env bench env`` prints the step with and without
+torch imported (``baselines/bench_vector.py``).
+
 Per-agent metrics of the last step, ``metrics`` (B, 8, M + 1), rows in ``METRIC_NAMES`` order: stage cost (the
 reward is its negative; the crash penalty on a non-finite or out-of-bounds end), formation error, velocity error,
 attitude error, speed, speed violation, message age, slot error.
@@ -588,20 +601,28 @@ _STEP_KERNELS = {(parallel, plant): _compile(lambda p, plant=plant: _step_source
 
 
 _threads_prepared = False
+THREADING_LAYER = "workqueue"
+"""numba's threading layer for the parallel kernels (unless the user chose one: ``NUMBA_THREADING_LAYER`` or
+``numba.config.THREADING_LAYER``), see ``_prepare_threads``."""
 
 
 def _prepare_threads() -> None:
-    """Before the first parallel kernel: OpenMP threads that wait passively (unless the user set OMP_WAIT_POLICY).
-
-    numba's default ``omp`` layer spin-waits at the end of each parallel loop. On a shared machine with more busy
-    processes than cores a spinning or descheduled thread turns a 2 ms step into 10 ms (measured here: the
-    parallel step of 256 formations took 11 ms against 0.8 ms serial); waiting passively it takes 0.5 ms. The
-    variable is read when numba loads its OpenMP runtime, on the first parallel call, and changes no result.
-    """
+    """Before the first parallel kernel: numba's ``workqueue`` threading layer unless the user chose a layer (module
+    docstring, "Threads"); with a user's OpenMP layer, ``OMP_WAIT_POLICY=PASSIVE`` unless set. Nothing if numba's
+    threads already run (another numba user launched them: their layer stays). Changes no result."""
     global _threads_prepared
-    if not _threads_prepared:
+    if _threads_prepared:
+        return
+    _threads_prepared = True
+    from numba.np.ufunc import parallel as numba_parallel
+
+    if getattr(numba_parallel, "_is_initialized", False):
+        return
+    chosen = str(numba.config.THREADING_LAYER).lower()  # NUMBA_THREADING_LAYER sets it when numba is imported
+    if chosen == "default":
+        numba.config.THREADING_LAYER = THREADING_LAYER
+    elif chosen not in ("workqueue", "tbb"):  # omp, or a safety level that may pick omp
         os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-        _threads_prepared = True
 
 
 def _n_chunks(n_formations: int, parallel: bool) -> int:
