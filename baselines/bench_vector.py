@@ -114,17 +114,19 @@ if sys.argv[1] == "torch":
 from baselines.bench_vector import time_vector
 row = time_vector(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))
 import numba
-print(json.dumps({"rate": row.agent_steps_per_s, "layer": numba.threading_layer()}))
+print(json.dumps({"rate": row.agent_steps_per_s, "cpu_ns": row.cpu_ns_per_agent_step,
+                  "layer": numba.threading_layer()}))
 """
 
 
 def time_with_and_without_torch(seconds: float, rounds: int = 3) -> dict[str, list[float]] | str:
     """``vector_env(*TORCH_CASE)`` agent-steps/s in fresh processes, without and with ``import torch`` before
-    ``import formation_env``, alternated ``rounds`` times; returns the rates per case (``"without"``, ``"with"``)
-    and the threading layer numba ran (``"layer"``), or why it could not run."""
+    ``import formation_env``, alternated ``rounds`` times; returns the rates per case (``"without"``, ``"with"``),
+    the process CPU ns per agent-step (``"cpu_without"``, ``"cpu_with"``) and the threading layer numba ran
+    (``"layer"``), or why it could not run."""
     if importlib.util.find_spec("torch") is None:
         return "torch is not installed"
-    rates: dict[str, list] = {"without": [], "with": [], "layer": []}
+    rates: dict[str, list] = {"without": [], "with": [], "cpu_without": [], "cpu_with": [], "layer": []}
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [_ROOT, os.environ.get("PYTHONPATH")]))}
     for _ in range(rounds):
         for case, arg in (("without", "none"), ("with", "torch")):
@@ -134,6 +136,7 @@ def time_with_and_without_torch(seconds: float, rounds: int = 3) -> dict[str, li
                 return f"the {case}-torch process failed: {out.stderr.strip().splitlines()[-1:]}"
             result = json.loads(out.stdout.strip().splitlines()[-1])
             rates[case].append(result["rate"])
+            rates[f"cpu_{case}"].append(result["cpu_ns"])
             rates["layer"].append(result["layer"])
     return rates
 
@@ -150,9 +153,12 @@ def torch_lines(seconds: float, rounds: int = 3) -> list[str]:
     lines = [head]
     for case in ("without", "with"):
         runs = " ".join(f"{r:,.0f}" for r in rates[case])
-        lines.append(f"  {case + ' torch':14s} median {med[case]:12,.0f} agent-steps/s  (runs: {runs})")
-    lines.append(f"  ratio with/without torch: {med['with'] / med['without']:.2f}  (numba threading layer: "
-                 f"{', '.join(sorted(set(rates['layer'])))})")
+        cpu = statistics.median(rates[f"cpu_{case}"])
+        lines.append(f"  {case + ' torch':14s} median {med[case]:12,.0f} agent-steps/s, {cpu:6.0f} cpu-ns/agent-step"
+                     f"  (runs: {runs})")
+    cpu_ratio = statistics.median(rates["cpu_with"]) / statistics.median(rates["cpu_without"])
+    lines.append(f"  ratio with/without torch: {med['with'] / med['without']:.2f} agent-steps/s, {cpu_ratio:.2f} "
+                 f"cpu-ns/agent-step  (numba threading layer: {', '.join(sorted(set(rates['layer'])))})")
     return lines
 
 

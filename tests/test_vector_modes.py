@@ -191,7 +191,7 @@ def test_observation_wrappers_accept_the_next_step_view_and_refuse_same_step():
         obs, *_ = wrapped.step(np.zeros((4, 4), np.float32))
         assert obs.shape == (4, n)
     same = formation_env.follower_vector_env("paper-2", 2, **kw)
-    with pytest.raises(AssertionError):  # Gymnasium's own check: these wrappers need NEXT_STEP
+    with pytest.raises((AssertionError, ValueError)):  # Gymnasium's own check (1.2: assert, 1.4: ValueError)
         gymnasium.wrappers.vector.NormalizeObservation(same)
 
 
