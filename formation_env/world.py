@@ -28,7 +28,9 @@ runs; ``OMP_WAIT_POLICY=PASSIVE`` in the shell restored it). ``workqueue`` is nu
 its idle threads block, and no import order hands it to another runtime; without torch it was as fast as ``omp``
 with passive waiting. Its limits (no nested parallelism, no concurrent launches from two threads) do not bind here:
 the kernels hold the GIL and call no parallel code. ``formation-env bench env`` prints the step with and without
-torch imported (``baselines/bench_vector.py``).
+torch imported (``baselines/bench_vector.py``). What this cannot fix: torch's own pool, when torch runs ops between
+the steps, spins after each (its wait policy is read at ``import torch``); there ``OMP_WAIT_POLICY=PASSIVE`` in the
+environment before Python starts (or ``torch.set_num_threads(1)``) is the user's lever (README, "Threads").
 
 Per-agent metrics of the last step, ``metrics`` (B, 8, M + 1), rows in ``METRIC_NAMES`` order: stage cost (the
 reward is its negative; the crash penalty on a non-finite or out-of-bounds end), formation error, velocity error,
