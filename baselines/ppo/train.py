@@ -55,6 +55,7 @@ from baselines.ppo.policy import (
     policy_load_problem,
     save_policy,
 )
+from baselines.seeds import TRAIN_BC_OFFSET, TRAIN_EVAL_OFFSET
 from formation_env.config import EnvConfig
 from formation_env.validation import check_int, check_real, check_seed
 
@@ -424,8 +425,8 @@ def _callbacks(cfg: TrainConfig, out: Path):
                                            self.eval_leader)
             metrics = []
             for i in range(cfg.eval_episodes):
-                traj = run_episode(self.eval_env, policies, seed=10_000 + cfg.seed + i)
-                metrics.append(episode_metrics(traj, self.eval_env, 10_000 + cfg.seed + i))
+                traj = run_episode(self.eval_env, policies, seed=TRAIN_EVAL_OFFSET + cfg.seed + i)
+                metrics.append(episode_metrics(traj, self.eval_env, TRAIN_EVAL_OFFSET + cfg.seed + i))
             s = summarise(metrics)
             # score: mean formation error over the episode (approach and steady state), a crash counted as 1 m
             score = float(np.mean([1.0 if m.crashed else m.mean_error for m in metrics]))
@@ -636,7 +637,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress_bar:
                     clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef,
                     max_grad_norm=cfg.max_grad_norm, policy_kwargs=_policy_kwargs(cfg), seed=cfg.seed,
                     device="cpu", verbose=verbose, tensorboard_log=str(out / "tb"))
-        bc_stats = behaviour_clone(model, venv, cfg, cfg.seed + 50_000, log=log) if cfg.bc_samples > 0 else {}
+        bc_stats = behaviour_clone(model, venv, cfg, cfg.seed + TRAIN_BC_OFFSET, log=log) if cfg.bc_samples > 0 else {}
         if cfg.init_from is not None:
             init_from_policy(model, venv, cfg, log)
     callback = [_callbacks(cfg, out), *(callbacks or [])]
