@@ -28,6 +28,8 @@ from typing import TypeVar
 
 import casadi as ca
 
+from baselines.files import write_atomic
+
 _FUNCTION_CACHE: dict[str, ca.Function] = {}
 
 _Loaded = TypeVar("_Loaded")
@@ -375,26 +377,11 @@ def _install(built: Path, lib: Path) -> str | None:
     data = built.read_bytes()
     record = f"{hashlib.sha256(data).hexdigest()} {len(data)}\n".encode()
     try:
-        _write_atomically(lib, data)
-        _write_atomically(Path(str(lib) + _RECORD_SUFFIX), record)
+        write_atomic(lib, data)
+        write_atomic(Path(str(lib) + _RECORD_SUFFIX), record)
     except OSError as err:
         return str(err)
     return None
-
-
-def _write_atomically(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file next to ``path``, then rename it over ``path``; never leaves the temporary."""
-    staged = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
-    try:
-        fd = os.open(staged, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the usual mode (umask applies)
-        with os.fdopen(fd, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(staged, path)
-    except BaseException:
-        staged.unlink(missing_ok=True)
-        raise
 
 
 def _remove_stale_temporaries(folder: Path) -> None:
