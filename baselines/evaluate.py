@@ -162,6 +162,9 @@ class EpisodeMetrics:
     ``outcome == "held"`` in an episode without a crash. Compute: medians over the episode's steps [ms] of one
     follower policy call (mean over the followers of a step) and of the leader's, wall and CPU time, **without the
     first call of a policy** (its one-off start-up cost, in ``first_call_ms`` when this episode holds it, else NaN).
+    Solver honesty (controllers that report ``last_stats`` with a ``status``, the NMPCs; NaN for the others):
+    ``solver_not_ok_pct``, the share of their calls (leader and followers) not ``"ok"`` (degraded or a fallback), and
+    ``budget_hit_pct``, the share that stopped at or ended over the real-time budget (``SolverOptions.budget``).
     ``train_seed`` names the training run of a seed-set controller (``""`` otherwise); ``wall_s`` the wall time
     the episode took to fly, env and every policy [s] (a batched episode: its share). ``compute_steps`` holds the
     per-step times the medians come from (not written to the CSVs; the tables pool them over episodes).
@@ -190,6 +193,8 @@ class EpisodeMetrics:
     leader_velocity_error_final: float = float("nan")
     train_seed: str = ""
     wall_s: float = float("nan")
+    solver_not_ok_pct: float = float("nan")
+    budget_hit_pct: float = float("nan")
     compute_steps: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     def row(self) -> dict[str, Any]:
@@ -210,6 +215,21 @@ def _step_times(times: np.ndarray, skip_first: bool) -> dict[str, np.ndarray]:
         warnings.simplefilter("ignore", RuntimeWarning)  # a step with every follower failed: NaN
         follower = np.nanmean(times[:, 1:], axis=1) * 1e3
     return {"follower": follower[np.isfinite(follower)], "leader": times[:, 0] * 1e3}
+
+
+def _finite_mean(values: Sequence[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _solver_shares(traj: Trajectory) -> tuple[float, float]:
+    """(not-ok share, budget-hit share) [%] of the policy calls that reported a solver ``status``; NaN without any."""
+    stats = [s for items in traj.stats.values() for s in items if "status" in s]
+    if not stats:
+        return float("nan"), float("nan")
+    not_ok = sum(s["status"] != "ok" for s in stats)
+    hits = sum(bool(s.get("budget_stop") or s.get("over_budget")) for s in stats)
+    return 100.0 * not_ok / len(stats), 100.0 * hits / len(stats)
 
 
 def _median(values: np.ndarray) -> float:
@@ -241,6 +261,7 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
     cpu = _step_times(traj.cpu_time, skip) if traj.cpu_time is not None else _step_times(np.empty(0), False)
     first = float(np.nansum(traj.compute_time[0]) * 1e3) if first_call and steps else float("nan")
     reached = outcome == "held" and not crashed
+    not_ok_pct, budget_pct = _solver_shares(traj)
     return EpisodeMetrics(
         seed=seed,
         steps=steps,
@@ -265,6 +286,8 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         leader_velocity_error_final=float(np.mean(traj.velocity_error[1:, 0][traj.t[1:] >= traj.t[-1] - final_seconds
                                                                                ])),
         train_seed=train_seed,
+        solver_not_ok_pct=not_ok_pct,
+        budget_hit_pct=budget_pct,
         compute_steps={f"{role}_{kind}": times[role].astype(np.float32)
                        for kind, times in (("wall", wall), ("cpu", cpu)) for role in ("follower", "leader")},
     )
@@ -359,6 +382,7 @@ def summarise(metrics: Sequence[EpisodeMetrics], settings: IntervalSettings | No
         "follower_cpu_ms": _median(_pooled(metrics, "follower_cpu")),
         "leader_cpu_ms": _median(_pooled(metrics, "leader_cpu")),
         "first_call_ms": float(np.mean(first)) if first else float("nan"),
+        **{name: _finite_mean([getattr(m, name) for m in metrics]) for name in ("solver_not_ok_pct", "budget_hit_pct")},
     }
     if len(groups) > 1:
         per_seed = [_figures(g, settings, False) for g in groups.values()]

@@ -493,6 +493,7 @@ SUITE_COLUMNS = [
     ("follower_compute_ms", "follower compute p50 [ms]", "{:.3f}"),
     ("follower_compute_p99_ms", "follower p99 [ms]", "{:.3f}"),
     ("leader_compute_ms", "leader compute p50 [ms]", "{:.3f}"),
+    ("budget_hit_pct", "over budget [% calls]", "{:.1f}"),
 ]
 
 
@@ -506,7 +507,9 @@ def _legend(intervals: IntervalSettings = DEFAULT_INTERVALS) -> str:
             "episode, mean over the episodes without a crash. Crashed: episodes that ended before the time limit "
             "(flip, collision, ground). Speed violations: share of follower steps with ||v|| > v_max (eq. 3). "
             "Compute: median over the episodes of each episode's median wall time per policy call on this machine "
-            "(first call of each policy excluded); p99 over the pooled steps. `-`: no episode to average over. "
+            "(first call of each policy excluded); p99 over the pooled steps. Over budget: share of the NMPC's calls "
+            "(leader and followers) that stopped at or ended over its real-time budget of one control period of CPU "
+            "time (`SolverOptions.budget`; `-` for a controller without one). `-`: no episode to average over. "
             "Every column of `suite.csv` (connected share, never reached, effort, CPU time, first-call cost, "
             "per-seed spread of a seed set) has its definition in `baselines.evaluate`. " + intervals.describe())
 

@@ -22,6 +22,10 @@ from formation_env.dynamics import QuadrotorParams, hover_state, rotation_matrix
 from formation_env.rewards import CostWeights  # noqa: E402
 
 WEIGHTS = dict(q_A=1000.0)  # the tuned attitude weight (see the report in baselines/nmpc/leader.py)
+# The ladder's tests fly without the real-time budget (SolverOptions.budget: CPU time, so whether the IPOPT rung fits
+# in it depends on the machine; a rescue from the offset start below takes 11 IPOPT iterations, 100-200 ms). The
+# budget's own tests are in test_nmpc_of.py.
+LADDER = SolverOptions(budget=None)
 PARAMS = QuadrotorParams()
 DT = 0.05
 
@@ -50,7 +54,7 @@ def _follower_run(controller, steps, start=(0.3, 1.35, 0.15), v_leader=(0.05, 0.
 
 
 def test_follower_reaches_slot_behind_constant_velocity_leader():
-    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS))
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=LADDER)
     errors, speeds, xi = _follower_run(ctrl, 200)
     assert errors[0] > 0.3
     assert errors[-1] < 0.02  # within 2 cm after 10 s
@@ -99,7 +103,7 @@ def test_leader_mask_drops_invisible_follower():
 
 
 def test_forced_failures_fall_back_to_shifted_plan_then_hover():
-    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS))
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=LADDER)
     _follower_run(ctrl, 3)
     plan = ctrl.plan.copy()
     xi = hover_state((0.3, 1.35, 0.15))

@@ -181,6 +181,38 @@ def test_budget_stops_the_ladder_and_is_reported():
     assert free.last_stats["rung"] == "ipopt" and "budget" not in free.last_stats
 
 
+def test_the_budget_is_one_control_period_of_cpu_time_by_default(monkeypatch):
+    """Both NMPCs fly with a real-time budget of one control period by default (``SolverOptions.budget``), counted
+    in the process's CPU time: a step whose SQP spent the budget in CPU time (faked here) does not start IPOPT, though
+    almost no wall time passed; IPOPT is given the budget as its own CPU-time limit."""
+    import types
+
+    import baselines.nmpc.solver as solver_module
+
+    assert SolverOptions().budget == 1.0
+    env = formation_env.parallel_env("paper-2", max_cycles=3)
+    obs, _ = env.reset(seed=0)
+    for factory in (make_policies, make_offset_free_policies):
+        pols = factory(env)
+        for agent in env.possible_agents:
+            pols[agent](obs[agent])
+            assert pols[agent].last_stats["budget"] == pytest.approx(DELTA)
+
+    params = _params()
+    xi = hover_state((0.0, 0.0, 1.0))
+    xi[6:10] = [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]  # a step the judge rejects (as above)
+    ctrl = FollowerNmpc(params, [0.0, -1.0, 0.0], options=SolverOptions(solver="rti", max_sqp_iterations=2))
+    cpu = iter(np.arange(100) * DELTA)  # every read of the CPU clock: one more budget spent
+    monkeypatch.setattr(solver_module, "time", types.SimpleNamespace(perf_counter=solver_module.time.perf_counter,
+                                                                     process_time=lambda: float(next(cpu))))
+    ctrl.solve(xi, [0.3, -0.8, 0.1], np.zeros(3), np.zeros(3))
+    s = ctrl.last_stats
+    assert s["rung"] != "ipopt" and ctrl.solver.counters["ipopt"] == 0
+    assert s["budget_stop"] and "budget spent, no ipopt" in s["detail"]
+    assert s["over_budget"] and "ms CPU" in s["detail"]
+    assert s["solve_time"] < DELTA  # in wall time the step was within the budget
+
+
 def test_nmpc_of_is_registered_as_a_leader():
     for name in ("nmpc-of", "nmpc-of-lag"):
         assert name in controllers.leader_names()
@@ -191,17 +223,23 @@ def test_nmpc_of_is_registered_as_a_leader():
         action = pols[agent](obs[agent])
         assert action.shape == (4,) and np.isfinite(action).all()
         stats = pols[agent].last_stats
-        assert stats["status"] == "ok" and stats["estimator_status"] == "init" and "budget" not in stats
+        assert stats["status"] == "ok" and stats["estimator_status"] == "init"
+        assert stats["budget"] == pytest.approx(DELTA)
 
 
 # ------------------------------------------------------------------------------------------------ the paper NMPC
 @pytest.mark.parametrize("name, options", [("nominal", {}),
                                            pytest.param("motor_lag", {"motor_lag": 0.05}, marks=pytest.mark.slow)])
 def test_paper_nmpc_closed_loops_are_unchanged(name, options):
-    """The paper's NMPC (no estimator, no lag model, no budget) flies the closed loops recorded before issue 17
-    (paper-2, seed 0, 40 steps, nominal and under a 50 ms motor lag, which escalates to IPOPT). Recorded with the
-    code of commit 8103162; identical bit for bit on the machine that recorded them."""
-    traj = _flight(make_policies, 40, **options)
+    """The paper's NMPC (no estimator, no lag model) flies the closed loops recorded before issue 17 (paper-2, seed
+    0, 40 steps, nominal and under a 50 ms motor lag, which escalates to IPOPT). Recorded with the code of commit
+    8103162; identical bit for bit on the machine that recorded them. Nominal: with the default real-time budget,
+    which it never reaches; motor lag: without the budget (it was recorded with the unbounded ladder)."""
+    if name == "nominal":
+        traj = _flight(make_policies, 40, **options)
+        assert all(not s["budget_stop"] and not s["over_budget"] for a in traj.agents for s in traj.stats[a])
+    else:
+        traj = _flight(lambda env: make_policies(env, options=SolverOptions(budget=None)), 40, **options)
     np.testing.assert_allclose(traj.actions.astype(np.float32), np.load(DATA)[name], rtol=0.0, atol=1e-6)
 
 

@@ -37,6 +37,11 @@ def _perturbed_start(scenario: str, changes: dict) -> np.ndarray:
     return states
 
 
+# The ladder's capability is tested without the real-time budget (``SolverOptions.budget`` is CPU time: whether an
+# IPOPT rescue fits in one control period depends on the machine; with the budget, the starts below still recovered
+# on a slow 2-core machine, with some budget-cut steps falling back to the shifted plan).
+LADDER = SolverOptions(budget=None)
+
 # The starts of issue 7's table: each flipped the plain RTI within about 1 s while reporting "ok" at every step.
 PERTURBED = {
     "follower yawed 20 deg": ("paper-2", {1: {"yaw": 20.0}}),
@@ -53,8 +58,8 @@ PERTURBED = {
 def test_fast_solver_recovers_from_perturbed_start(case):
     scenario, changes = PERTURBED[case]
     env = formation_env.parallel_env(scenario, max_cycles=160)
-    traj = run_episode(env, make_policies(env), seed=0, options={"initial_states": _perturbed_start(scenario,
-                                                                                                     changes)})
+    traj = run_episode(env, make_policies(env, options=LADDER), seed=0,
+                       options={"initial_states": _perturbed_start(scenario, changes)})
     assert traj.termination_reason == "", case
     assert np.asarray(traj.formation_error)[-1].max() < 0.05, case  # in formation by t = 8 s
     stats = [s for st in traj.stats.values() for s in st]
@@ -105,7 +110,8 @@ def test_forced_bad_step_escalates_to_ipopt(monkeypatch):
         out = original(self, key)
         return None if out is None else (out[0] * 0 + 50.0, out[1], -1e9)
 
-    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(q_A=1000.0))
+    # the ladder without the real-time budget (the budget's own tests: test_nmpc_of.py)
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(q_A=1000.0), options=SolverOptions(budget=None))
     xi = hover_state((0.2, 1.2, 0.0))
     ctrl.solve(xi, -xi[:3], np.zeros(3), np.zeros(3))
     monkeypatch.setattr(CondensedRti, "_qp_step", wild)
@@ -213,7 +219,7 @@ def test_nan_visibility_is_a_fallback_not_invisible():
 
 def test_nan_during_dead_reckoning_does_not_poison_memory():
     env = formation_env.parallel_env("paper-2", max_cycles=10)
-    pols = make_policies(env)
+    pols = make_policies(env, options=LADDER)
     pol, lay = pols["follower_1"], env.observation_layout("follower_1")
     obs, _ = env.reset(seed=0)
     pol(obs["follower_1"])  # leader seen

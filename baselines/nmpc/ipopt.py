@@ -21,13 +21,15 @@ class IpoptNlp:
         spec: the OCP.
         options: solver options (slack weights, ``ipopt_options``).
         speed_limit: the planned speed limit v_lim [m/s].
-        max_wall_time: IPOPT's own wall-time limit [s] (None: ``options.time_limit``; as the fast solver's rung,
-            its real-time budget).
+        max_wall_time: IPOPT's own wall-time limit [s] (None: ``options.time_limit``).
+        max_cpu_time: IPOPT's own CPU-time limit [s] (None: none; as the fast solver's rung, its real-time budget).
     """
 
-    def __init__(self, spec: OcpSpec, options: SolverOptions, speed_limit: float, max_wall_time: float | None = None):
+    def __init__(self, spec: OcpSpec, options: SolverOptions, speed_limit: float, max_wall_time: float | None = None,
+                 max_cpu_time: float | None = None):
         self.spec, self.options, self.speed_limit = spec, options, float(speed_limit)
         self.max_wall_time = options.time_limit if max_wall_time is None else max_wall_time
+        self.max_cpu_time = max_cpu_time
         self.N, self.nu = spec.horizon, INPUT_DIM
         self.nU = self.N * self.nu
         self._build()
@@ -71,6 +73,8 @@ class IpoptNlp:
                 "ipopt.max_iter": 200}
         if self.max_wall_time:  # IPOPT stops itself at the solver's time limit (it needs > 0)
             opts["ipopt.max_wall_time"] = float(self.max_wall_time)
+        if self.max_cpu_time:  # the real-time budget, in the process's CPU time
+            opts["ipopt.max_cpu_time"] = float(self.max_cpu_time)
         opts.update({k if k.startswith("ipopt.") or k in ("jit",) else f"ipopt.{k}": v
                      for k, v in self.options.ipopt_options.items()})
         self._nlp = ca.nlpsol(f"{spec.name}_ipopt", "ipopt", nlp, opts)

@@ -85,15 +85,18 @@ class SolverOptions:
         time_limit: wall-time budget of one control step [s] (None: no limit). The SQP stops iterating at it,
             IPOPT is given it as ``max_wall_time``, and a step that still exceeds it is reported (``slow``) and
             replaced by the shifted plan.
-        budget: real-time budget of one control step of the fast solver, in control periods (1.0: one period
-            delta; None: none, the paper's ladder). It bounds the IPOPT rung: IPOPT is not started when the SQP
-            has spent the budget and is given the budget as ``max_wall_time``; the step then applies the best plan
-            it has (an SQP plan that improved on the shifted one, reported degraded, else the shifted plan). The
-            SQP's own iterations (``max_sqp_iterations``) are not cut by it. Every step that stopped at the budget
-            or ended over it is reported
-            (``last_stats``: ``budget_stop``, ``over_budget``; counts ``budget_stops``, ``over_budget_steps``).
-            Unlike ``time_limit`` it does not discard a plan that arrives late. Wall time: a run whose steps hit it
-            depends on the machine's speed (the counts say whether any did). ``nmpc-of`` flies with 1.0.
+        budget: real-time budget of one control step of the fast solver, in control periods (default 1.0: one
+            period delta; None: no budget, the unbounded ladder). It bounds the IPOPT rung: IPOPT is not started
+            when the SQP has spent the budget and is given the budget as ``max_wall_time``
+            (a step can so take up to twice the budget; it is then reported over budget); the step then
+            applies the best plan it has (an SQP plan that improved on the shifted one, reported degraded, else the
+            shifted plan). The SQP's own iterations (``max_sqp_iterations``) are not cut by it. Every step that
+            stopped at the budget or ended over it is reported (``last_stats``: ``budget_stop``, ``over_budget``;
+            counts ``budget_stops``, ``over_budget_steps``). Unlike ``time_limit`` it does not discard a plan that
+            arrives late. Wall time: a run whose steps hit it depends on the machine's speed (the counts say
+            whether any did; the suite reports them per cell). The paper's closed loops never reach the IPOPT rung
+            (0 IPOPT steps in ``formation-env paper``), so the budget leaves them bit for bit as without it; the
+            region-of-attraction sweep (``sweep.py``) flies without a budget, to measure the converged ladder.
         ipopt_options: extra IPOPT options (for ``solver="ipopt"`` and the IPOPT rung).
     """
 
@@ -111,7 +114,7 @@ class SolverOptions:
     slack_l2: float = 1e5
     time_limit: float | None = None
     speed_margin: float = 0.005
-    budget: float | None = None
+    budget: float | None = 1.0
     ipopt_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:

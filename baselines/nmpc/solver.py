@@ -17,13 +17,16 @@ improved the merit over the shifted plan, is applied and reported ``"degraded (<
 ``"fallback_shift (<reason>)"`` or ``"fallback_hover (<reason>)"``. Solve times include every iteration of the call,
 the first call's included (there are no untimed start-up iterations).
 
-The real-time budget (``SolverOptions.budget``, in control periods; off for the paper's ``nmpc``, one period for
-``nmpc-of``) caps the ladder's expensive rung: IPOPT is not started once the budget is spent by the SQP, and it
-stops itself at the budget (the SQP's iterations, ~0.5 ms each, are not cut: cutting them on a loaded machine left
-one-iteration plans that flipped a quad). Why it matters: under a persistent model mismatch (an unmodelled 50 ms
-motor lag) the plant never follows the plan, the shifted plan starts every step over the speed limit with a merit
-of 1e4-1e5 (the soft speed penalty), the first iteration is judged untrusted, and the growing oscillation ends in
-25 SQP iterations and IPOPT on step after step. Every budget stop and every step over the budget is reported.
+The real-time budget (``SolverOptions.budget``, in control periods of the process's CPU time; one period by default,
+for ``nmpc`` and ``nmpc-of``; ``None`` lifts it) caps the ladder's expensive rung: IPOPT is not started once the SQP
+has spent the budget, and it stops itself at the budget (IPOPT's ``max_cpu_time``). The SQP's iterations (~0.5 ms
+each) are not cut: cutting them on a loaded machine left one-iteration plans that flipped a quad. CPU time, not wall
+time: a budget in wall time binds whenever other processes share the cores, so the same seed flew differently on a
+loaded machine; the process's CPU time is what the controller would get on a core of its own. Why a budget: under
+a persistent model mismatch (an unmodelled 50 ms motor lag) the plant never follows the plan, the shifted plan starts
+every step over the speed limit with a merit of 1e4-1e5 (the soft speed penalty), the first iteration is judged
+untrusted, and the growing oscillation ends in 25 SQP iterations and IPOPT on step after step (about 200 ms per
+step and agent). Every budget stop and every step over the budget is reported.
 """
 
 from __future__ import annotations
@@ -107,8 +110,7 @@ class OcpSolver:
         if self._ipopt is not None:
             return self._ipopt, 0.0
         t0 = time.perf_counter()
-        limits = [t for t in (self.options.time_limit, self.budget) if t is not None]
-        self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit, min(limits) if limits else None)
+        self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit, self.options.time_limit, self.budget)
         build = time.perf_counter() - t0
         self.build_info["ipopt_build_time"] = build
         return self._ipopt, build
@@ -120,25 +122,27 @@ class OcpSolver:
         p = np.asarray(p, dtype=np.float64).reshape(self.spec.n_p)
         P = np.asarray(P, dtype=np.float64).reshape(self.spec.n_pk, self.N + 1)
         self._count("solves")
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         if not (np.isfinite(z0).all() and np.isfinite(p).all() and np.isfinite(P).all()):
             outcome = {"rung": "fallback", "reason": "non_finite_input"}
         else:
             try:
-                outcome = self._climb(z0, p, P, t0)
+                outcome = self._climb(z0, p, P, t0, cpu0)
             except RuntimeError as err:  # casadi raises RuntimeError on evaluation errors
                 outcome = {"rung": "fallback", "reason": f"error: {err}"[:200]}
         # a first escalation builds IPOPT (about 1 s, once): reported in build_info, not as solve time
-        elapsed = time.perf_counter() - t0 - outcome.pop("build_time", 0.0)
+        build_time = outcome.pop("build_time", 0.0)
+        elapsed = time.perf_counter() - t0 - build_time
         limit = self.options.time_limit
         if outcome["rung"] != "fallback" and limit is not None and elapsed > limit:
             self._count("slow")
             outcome = {**outcome, "rung": "fallback", "reason": f"slow ({elapsed * 1e3:.1f} ms)"}
         if self.budget is not None:
-            outcome["over_budget"] = elapsed > self.budget
+            cpu = time.process_time() - cpu0 - build_time
+            outcome["over_budget"] = cpu > self.budget
             if outcome["over_budget"]:
                 self._count("over_budget")
-                reason = f"over budget ({elapsed * 1e3:.1f} > {self.budget * 1e3:.1f} ms)"
+                reason = f"over budget ({cpu * 1e3:.1f} > {self.budget * 1e3:.1f} ms CPU)"
                 outcome["reason"] = f"{outcome['reason']}; {reason}" if outcome.get("reason") else reason
             if outcome.get("budget_stop"):
                 self._count("budget_stops")
@@ -157,29 +161,30 @@ class OcpSolver:
         self._advance()
         return u
 
-    def _climb(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, t0: float) -> dict:
+    def _climb(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, t0: float, cpu0: float) -> dict:
         """Climb the ladder; returns the outcome: ``rung``, the plan ``U`` / ``lam`` and the step's figures."""
         o = self.options
         deadline = None if o.time_limit is None else t0 + o.time_limit
         if self._rti is None:
             return self._try_ipopt(z0, p, P, {"reason": "", "iterations": 0})
         res = self._rti.sqp(z0, p, P, self.U, self.lam, o.max_sqp_iterations, deadline)
-        if self.budget is not None:  # the budget bounds the IPOPT rung (the SQP's iterations are cheap)
-            deadline = t0 + self.budget if deadline is None else min(deadline, t0 + self.budget)
+        in_time = deadline is None or time.perf_counter() < deadline
+        # the budget (CPU time) bounds the IPOPT rung (the SQP's iterations are cheap)
+        in_budget = self.budget is None or time.process_time() - cpu0 < self.budget
         if res is not None and res.converged:
             self._ipopt_warm = False
             return {"rung": "rti" if res.iterations == 1 else "sqp", "U": res.U, "lam": res.lam, "sqp": res,
                     "iterations": res.iterations, "reason": ""}
         reason = "qp_failed" if res is None else res.reason
         base = {"reason": reason, "iterations": 0 if res is None else res.iterations, "sqp": res}
-        if o.escalate_ipopt and (deadline is None or time.perf_counter() < deadline):
+        if o.escalate_ipopt and in_time and in_budget:
             outcome = self._try_ipopt(z0, p, P, base)
             if outcome["rung"] == "ipopt":
                 return outcome
             base.update(reason=outcome["reason"], build_time=outcome["build_time"], iterations=outcome["iterations"])
-            if self.budget is not None and "WallTime" in outcome["reason"]:  # IPOPT stopped itself at the budget
+            if self.budget is not None and "CpuTime" in outcome["reason"]:  # IPOPT stopped itself at the budget
                 base["budget_stop"] = True
-        elif o.escalate_ipopt and self.budget is not None:
+        elif o.escalate_ipopt and not in_budget:
             base.update(reason=f"{reason}; budget spent, no ipopt", budget_stop=True)
         self._ipopt_warm = False
         if res is not None and res.merit < res.merit_start:  # improves on the shifted plan: apply, degraded

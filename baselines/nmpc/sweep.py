@@ -448,7 +448,8 @@ def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipo
 
     An interrupt (Ctrl-C) ends the sweep early: the report then holds the runs finished so far and says so
     (``interrupted``), and the CSV keeps their rows."""
-    from baselines.nmpc import make_policies
+    from baselines.nmpc import SolverOptions, make_policies
+    from baselines.nmpc.policies import SOLVER_ALIASES
 
     solvers = tuple(solvers)
     results: list[CaseResult] = []
@@ -468,7 +469,9 @@ def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipo
                 env = formation_env.parallel_env(scenario, max_cycles=int(round(max_time / delta)) + 1,
                                                  **(env_options or {}))
                 t0 = time.perf_counter()
-                policies = make_policies(env, solver=solver)
+                # no real-time budget: the sweep measures the region of attraction of the converged ladder,
+                # which must not depend on the machine's speed (SolverOptions.budget)
+                policies = make_policies(env, options=SolverOptions(solver=SOLVER_ALIASES[solver], budget=None))
                 build_s[solver] += time.perf_counter() - t0
                 env.reset(seed=seed)
                 flights[solver] = (env, policies, env.unwrapped.true_states())
