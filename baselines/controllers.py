@@ -397,7 +397,7 @@ register("nmpc-of-lag", family=_offset_free_lag_family, missing=_nmpc_missing,
 
 DISTILLED_FILE = Path(__file__).resolve().parent / "imitation" / "shipped" / "paper2_follower_distilled.zip"
 DISTILLED_COMMAND = ("formation-env imitate --expert nmpc --algorithm dagger --agent follower "
-                     "(the command in the README's imitation section)")
+                     "(the command on the imitation page of the docs, docs/imitation.md)")
 
 
 def _distilled_missing() -> str | None:

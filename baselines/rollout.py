@@ -115,7 +115,8 @@ def run_episode(
         env: a ``formation_env.parallel_env``.
         policies: ``{agent: policy}``; a policy with a ``reset()`` method is reset first, one with ``last_stats``
             has those recorded per step in ``Trajectory.stats``.
-        seed, options: passed to ``env.reset``.
+        seed: passed to ``env.reset``.
+        options: passed to ``env.reset``.
         progress: called with 1 after every step (e.g. a tqdm bar's ``update``).
     """
     base = env.unwrapped if hasattr(env, "unwrapped") else env

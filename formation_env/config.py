@@ -48,8 +48,11 @@ class EnvConfig:
         motor_lag: time constant of a first-order lag between the commanded and the applied input [s] (0 = off).
         thrust_loss: fraction in [0, 1) of thrust (and torque) that follower ``thrust_loss_follower`` loses from
             ``thrust_loss_time`` [s] on.
+        thrust_loss_follower: the follower i (1 .. M) that loses thrust under ``thrust_loss``.
+        thrust_loss_time: the time [s] from which ``thrust_loss`` applies.
         failure_follower: 0 = none; i = follower_i's motors stop at ``failure_time`` [s]: it falls, leaves
             ``env.agents`` (terminated, ``termination_reason`` "failed") and the team goes on without it.
+        failure_time: the time [s] at which follower ``failure_follower``'s motors stop.
         ground: a ground plane at z = 0: a team quad that reaches it has crashed (termination reason "ground").
         random_start: ``True``, a ``RandomStart`` or a dict of its fields: random yaw, tilt, velocity and
             displacement within r at every reset (instead of the scenario's start).

@@ -169,8 +169,10 @@ class ObservationBuilder:
         Args:
             states: (M + 1, 13) true states (each agent sees only its own row).
             v_hat_window: (N + 1, 3) reference velocity at k .. k + N.
-            d_F, beta_F: each follower's measurement of the leader, (M,), (M, 3).
-            d_L, beta_L: the leader's measurement of each follower, (M,), (M, 3).
+            d_F: each follower's range to the leader, (M,).
+            beta_F: each follower's bearing to the leader, (M, 3).
+            d_L: the leader's range to each follower, (M,).
+            beta_L: the leader's bearing to each follower, (M, 3).
             visible: (M,) bool, d <= r.
             received: (M, 16) last received broadcast per follower; age: (M,) its age in steps.
         """

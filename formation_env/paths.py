@@ -23,7 +23,7 @@ class RandomSmoothPath:
     """v_hat(t) = c + sum_j a_j d_j sin(w_j t + phi_j) in the horizontal plane.
 
     A mean velocity c and ``n_modes`` sinusoids with random directions d_j, frequencies w_j in
-    [``min_frequency``, ``max_frequency``] [rad/s] and phases; the magnitudes are scaled so that
+    [``min_frequency``, ``max_frequency``] (rad/s) and phases; the magnitudes are scaled so that
     |c| + sum_j a_j = ``speed_fraction`` v_max, which bounds ||v_hat|| by that speed at all times (eq. 3) and the
     acceleration by speed_fraction v_max max_frequency. Eq. 19 is the special case c = (0.05, 0), one mode along y.
     """

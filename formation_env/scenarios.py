@@ -9,7 +9,7 @@ chi_hat_{F_i L} is where the leader should appear in follower i's body frame (eq
 R_hat = I (section 5) follower i's slot is ``x_L - chi_hat_{F_i L}`` and the leader's desired view of it is
 chi_hat_{L F_i} = -chi_hat_{F_i L}.
 
-Choices the paper leaves open (documented here and in the README):
+Choices the paper leaves open (documented here and in docs/scenarios.md):
 
 * sensing radius r = 1.5 m: 50 % margin over the largest |chi_hat| (1 m), so a follower may start 0.25 m off its
   slot and still be connected;

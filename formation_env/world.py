@@ -30,7 +30,7 @@ with passive waiting. Its limits (no nested parallelism, no concurrent launches 
 the kernels hold the GIL and call no parallel code. ``formation-env bench env`` prints the step with and without
 torch imported (``baselines/bench_vector.py``). What this cannot fix: torch's own pool, when torch runs ops between
 the steps, spins after each (its wait policy is read at ``import torch``); there ``OMP_WAIT_POLICY=PASSIVE`` in the
-environment before Python starts (or ``torch.set_num_threads(1)``) is the user's lever (README, "Threads").
+environment before Python starts (or ``torch.set_num_threads(1)``) is the user's lever (docs/vector-env.md, "Threads").
 
 Per-agent metrics of the last step, ``metrics`` (B, 8, M + 1), rows in ``METRIC_NAMES`` order: stage cost (the
 reward is its negative; the crash penalty on a non-finite or out-of-bounds end), formation error, velocity error,

@@ -120,8 +120,9 @@ def rollout(venv: Any, single: Any, student: Callable[[np.ndarray], np.ndarray],
         venv: ``formation_env.vector_env`` (E formations); ``single``: a parallel env of the same options (the
             experts' and leaders' factories build from it).
         student: ``features (n, F) -> actions (n, 4)`` (clipped here).
-        expert, leader: names of ``baselines.ppo.adapters.make_fixed_policies`` (leading controllers) or factories
-            ``env -> {agent: policy}``; the expert's follower policies label, the leader's leader flies.
+        expert: a name of ``baselines.ppo.adapters.make_fixed_policies`` (leading controllers) or a factory
+            ``env -> {agent: policy}``; the expert's follower policies label.
+        leader: the same choices; the leader's leader flies.
         beta: probability that the expert's action is executed (per step and follower slot).
         seed: formation e is reset with ``seed + e``.
     """

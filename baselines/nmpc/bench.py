@@ -8,12 +8,12 @@ comparable even on a noisy machine:
    per-solve wall time of the solver (p50, p99, max; ``last_stats["solve_time"]``) and of the whole policy call
    (observation to action) for the leader and the pooled followers, the solver-time ratio, and the closed-loop
    cost (sum over the episode and agents of the env's stage costs);
-2. the leader's scaling with the number of followers M = 1, 2, 5, 10, 20, 50 (issue 7, section 3; followers on a
+2. the leader's scaling with the number of followers M = 1, 2, 5, 10, 20, 50 (followers on a
    ring, ``ring_scenario``), fast solver: per-solve p50 / p99 / max, the followers' p50, the steps flown, and the
    build time of the policies (code generation and C compilation of the leader's problem, which grows with M;
    "cached" when the compiled library was already on disk). An M whose build fails is reported as failed, never
    dropped;
-3. ``nmpc-of`` against ``nmpc`` (issue 17): paper-2, fast solver, the two alternated episode by episode (``OF_REPEATS``
+3. ``nmpc-of`` against ``nmpc``: paper-2, fast solver, the two alternated episode by episode (``OF_REPEATS``
    each, same seed): the per-step compute of the paper NMPC (``solve_time``) against the offset-free NMPC's solve
    plus disturbance EKF (``solve_time + estimator_time``), p50 / p99 / max per role, and the ratio of the medians.
 """

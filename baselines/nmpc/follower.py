@@ -110,7 +110,8 @@ class FollowerNmpc:
         params: the follower's ``QuadrotorParams``.
         chi_hat_FL: desired relative position of the leader in the follower's body frame (eq. 7) [m].
         weights: env ``CostWeights`` or None (the env's defaults).
-        delta, horizon: sampling time [s] and N (section 5: 0.05 s, 20).
+        delta: sampling time [s] (section 5: 0.05 s).
+        horizon: N (section 5: 20).
         options: ``SolverOptions`` (solver="rti" | "ipopt" | "auto", ...).
         connectivity_radius: soft bound on ||chi_FL|| [m] (the sensing radius less a margin), None: off.
         motor_lag_model: actuator time constant tau [s] of the prediction model (beyond the paper), None: off.

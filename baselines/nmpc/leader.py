@@ -145,7 +145,8 @@ class LeaderNmpc:
         follower_v_max: v_max of each follower (eq. 13), scalar or (M,) [m/s]; default the leader's v_max.
         weights: env ``CostWeights`` or None (the env's defaults).
         alpha: eq. 13's tuning parameter [1/m].
-        delta, horizon: sampling time [s] and N.
+        delta: sampling time [s].
+        horizon: N.
         options: ``SolverOptions``.
         connectivity_radius: soft bound on ||chi_LF_i|| [m] (the sensing radius less a margin), None: off.
         motor_lag_model: actuator time constant tau [s] of the prediction model (beyond the paper), None: off.

@@ -24,14 +24,14 @@ reaches ``max_sqp_iterations``; the caller (``solver.OcpSolver``) escalates furt
 Measured alternatives (this machine, follower, per QP): HPIPM on the multiple-shooting QP through
 ``casadi.conic`` converged in 7 interior-point iterations but cost 1.3-1.6 ms (0.13 ms per iteration plus
 0.4 ms of interface), and needs ``inf`` lowered from 1e8 to converge; DAQP on the condensed QP with eq. 4's
-polytope as 80 general rows cost 3.3 ms; with eq. 4 as a box (a box at the iterate's thrust until issue 7, now
+polytope as 80 general rows cost 3.3 ms; with eq. 4 as a box (first a box at the iterate's thrust, now
 exactly, in the coordinates w = (T, s_x, s_y, tau_z), tau_xy = T a_l / 4 s_xy) and only the N speed rows
 general, 0.3-0.8 ms, and about half of that with the slacks dropped (the fast path
 below; DAQP's cost is dominated by its O(n^3) set-up). numpy's multithreaded BLAS for J^T J was 4x slower than
 single-threaded on the shared two cores, hence the assembly in C; CasADi's own sparse J^T J took 0.25 ms
 (follower) where the first kernel took 0.1 ms.
 
-Where the time goes, and what the QP data's structure saves (issue 7, section 3; same-process A/B against the code
+Where the time goes, and what the QP data's structure saves (same-process A/B against the code
 before, one nominal paper-2 follower / paper-5 leader state, medians of 3000 interleaved calls, the machine shared):
 the QP data 256 -> 95 us (follower) and 539 -> 155 us (leader-5), H and g 94-101 -> 51-56 us (both), DAQP
 about 130 us unchanged (now the largest part). What makes the difference, in ``_build_qp_data``:

@@ -1,4 +1,4 @@
-"""``formation-env bench nmpc --sweep``: the region of attraction of the NMPC reference (issue 7, section 2).
+"""``formation-env bench nmpc --sweep``: the region of attraction of the NMPC reference.
 
 A *case* is a scenario (``paper-2`` or ``paper-5``) and a perturbation of its seeded nominal start
 (``env.reset(seed=0)``, then ``env.true_states()``): attitude (yaw, pitch, roll), an added initial velocity, or a
@@ -195,7 +195,7 @@ def _one(scenario: str, name: str, family: str, *perts: AgentPerturbation) -> Sw
 
 
 def quick_cases(scenarios: Sequence[str] = ("paper-2",)) -> list[SweepCase]:
-    """The starts of issue 7's table (``--quick``), by default on paper-2."""
+    """The six starts of ``--quick``, by default on paper-2."""
     cases = []
     for s in scenarios:
         cases += [
@@ -444,7 +444,7 @@ def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipo
     """Fly every case with every solver; CSV rows (``CSV_FIELDS``) are written and flushed as cases finish.
 
     ``seed``: the nominal start every case perturbs is ``env.reset(seed=seed)``'s, and the episodes reset with it
-    (0, the default, is the sweep of the README; another seed gives another displaced start of the followers).
+    (0, the default, is the sweep of docs/nmpc.md; another seed gives another displaced start of the followers).
 
     An interrupt (Ctrl-C) ends the sweep early: the report then holds the runs finished so far and says so
     (``interrupted``), and the CSV keeps their rows."""

@@ -461,7 +461,9 @@ class FollowerGymEnv(gymnasium.Env):
         others: fixed policy of the other followers (same choices).
         features: follower feature set (``FEATURE_SETS``).
         reward: the training reward; ``None`` uses the env's reward unchanged.
-        max_cycles, render_mode, env_options: passed to ``formation_env.parallel_env``.
+        max_cycles: passed to ``formation_env.parallel_env``.
+        render_mode: passed to ``formation_env.parallel_env``.
+        env_options: passed to ``formation_env.parallel_env``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
