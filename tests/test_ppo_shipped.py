@@ -33,15 +33,16 @@ def test_shipped_policy_reaches_the_formation_on_paper_2():
     assert traj.final_rms_error(5.0) < 0.05
 
 
-def test_the_readmes_quote_the_measured_peak_speed():
-    """The overshoot claim is the ``peak follower speed`` that ``evaluate`` wrote into the shipped table."""
+def test_the_docs_quote_the_measured_peak_speed():
+    """The overshoot claim (docs/ppo.md and the shipped README) is the ``peak follower speed`` that ``evaluate``
+    wrote into the shipped table."""
     import csv
     from pathlib import Path
 
     with (SHIPPED_DIR / "evaluate_table.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     peak = max(float(r["peak_speed"]) for r in rows if r["controller"] == "ppo")
-    for readme in (Path(__file__).resolve().parents[1] / "README.md", SHIPPED_DIR / "README.md"):
+    for readme in (Path(__file__).resolve().parents[1] / "docs" / "ppo.md", SHIPPED_DIR / "README.md"):
         text = " ".join(readme.read_text().split())  # as rendered: line breaks are spaces
         assert f"peak follower speed is {peak:.2f} m/s" in text, readme
         assert "0.13 m/s" not in text, readme
