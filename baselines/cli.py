@@ -164,6 +164,10 @@ def bench_suite(quick: bool, controllers: str | None, conditions: str | None, ep
     for kind in ("controller", "condition"):
         ranked = sorted(shares[kind].items(), key=lambda kv: -kv[1])
         click.echo(f"share of flying time per {kind}: " + ", ".join(f"{k} {v:.1%}" for k, v in ranked))
+    over = [(r["condition"], r["controller"], r["budget_hit_pct"]) for r in result.rows
+            if r.get("budget_hit_pct", 0.0) > 0]  # NaN (no budget) compares False
+    click.echo("solver calls over the NMPC's real-time budget: " + (
+        ", ".join(f"{c}/{k} {v:.1f} %" for c, k, v in sorted(over, key=lambda t: -t[2])) if over else "none"))
     if result.interrupted:
         raise click.exceptions.Exit(130)
 
