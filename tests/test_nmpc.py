@@ -163,7 +163,7 @@ def test_no_compiler_falls_back(monkeypatch):
     assert all(p.controller.solver.solver == "ipopt" for p in pols.values())
     with pytest.warns(UserWarning, match="virtual machine"):
         rti = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS),
-                           options=SolverOptions(solver="rti", compile=True))
+                           options=SolverOptions(solver="rti", compile=True, budget=None))  # VM: ~8 ms an iteration
     assert rti.solver.solver == "rti" and not rti.solver.compiled
     u = rti.solve(hover_state((0.3, 1.35, 0.15)), [-0.3, -1.35, -0.15], np.zeros(3), np.zeros(3))
     assert _in_U(u) and rti.last_stats["status"] == "ok"

@@ -160,8 +160,8 @@ def test_motor_lag_with_the_lag_model_needs_no_escalation():
 
 def test_budget_stops_the_ladder_and_is_reported():
     """The budget honoured: with a budget no iteration fits in (1e-6 control periods), a step the judge rejects
-    (a 90 deg yaw error from rest) runs its SQP iterations but never reaches IPOPT, and is reported over budget.
-    Without a budget the same step escalates (the paper ladder)."""
+    (a 90 deg yaw error from rest) runs its first (real-time) iteration only, never reaches IPOPT, and is reported
+    as stopped at and over the budget. Without a budget the same step iterates and escalates (the paper ladder)."""
     params = _params()
     xi = hover_state((0.0, 0.0, 1.0))
     xi[6:10] = [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]
@@ -174,11 +174,12 @@ def test_budget_stops_the_ladder_and_is_reported():
 
     cut = first_step(1e-6)
     s = cut.last_stats
-    assert s["rung"] != "ipopt" and s["iterations"] == 2 and s["budget_stop"] and s["over_budget"]
+    assert s["rung"] != "ipopt" and s["iterations"] == 1 and s["budget_stop"] and s["over_budget"]
     assert cut.solver.counters["ipopt"] == 0 and s["budget_stops"] == 1 and s["over_budget_steps"] == 1
+    assert "budget reached after 1 iterations" in s["detail"]
     assert "budget spent, no ipopt" in s["detail"] and "over budget" in s["detail"]
     free = first_step(None)
-    assert free.last_stats["rung"] == "ipopt" and "budget" not in free.last_stats
+    assert free.last_stats["rung"] == "ipopt" and free.last_stats["iterations"] > 2 and "budget" not in free.last_stats
 
 
 def test_the_budget_is_one_control_period_of_cpu_time_by_default(monkeypatch):
@@ -187,6 +188,7 @@ def test_the_budget_is_one_control_period_of_cpu_time_by_default(monkeypatch):
     almost no wall time passed; IPOPT is given the budget as its own CPU-time limit."""
     import types
 
+    import baselines.nmpc.rti as rti_module
     import baselines.nmpc.solver as solver_module
 
     assert SolverOptions().budget == 1.0
@@ -202,9 +204,10 @@ def test_the_budget_is_one_control_period_of_cpu_time_by_default(monkeypatch):
     xi = hover_state((0.0, 0.0, 1.0))
     xi[6:10] = [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]  # a step the judge rejects (as above)
     ctrl = FollowerNmpc(params, [0.0, -1.0, 0.0], options=SolverOptions(solver="rti", max_sqp_iterations=2))
-    cpu = iter(np.arange(100) * DELTA)  # every read of the CPU clock: one more budget spent
-    monkeypatch.setattr(solver_module, "time", types.SimpleNamespace(perf_counter=solver_module.time.perf_counter,
-                                                                     process_time=lambda: float(next(cpu))))
+    cpu = iter(np.arange(100) * 0.3 * DELTA)  # every read of the CPU clock: 30 % more of the budget spent
+    fake = types.SimpleNamespace(perf_counter=solver_module.time.perf_counter, process_time=lambda: float(next(cpu)))
+    monkeypatch.setattr(solver_module, "time", fake)
+    monkeypatch.setattr(rti_module, "time", fake)
     ctrl.solve(xi, [0.3, -0.8, 0.1], np.zeros(3), np.zeros(3))
     s = ctrl.last_stats
     assert s["rung"] != "ipopt" and ctrl.solver.counters["ipopt"] == 0

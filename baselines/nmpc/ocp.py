@@ -85,18 +85,17 @@ class SolverOptions:
         time_limit: wall-time budget of one control step [s] (None: no limit). The SQP stops iterating at it,
             IPOPT is given it as ``max_wall_time``, and a step that still exceeds it is reported (``slow``) and
             replaced by the shifted plan.
-        budget: real-time budget of one control step of the fast solver, in control periods (default 1.0: one
-            period delta; None: no budget, the unbounded ladder). It bounds the IPOPT rung: IPOPT is not started
-            when the SQP has spent the budget and is given the budget as ``max_wall_time``
-            (a step can so take up to twice the budget; it is then reported over budget); the step then
-            applies the best plan it has (an SQP plan that improved on the shifted one, reported degraded, else the
-            shifted plan). The SQP's own iterations (``max_sqp_iterations``) are not cut by it. Every step that
-            stopped at the budget or ended over it is reported (``last_stats``: ``budget_stop``, ``over_budget``;
-            counts ``budget_stops``, ``over_budget_steps``). Unlike ``time_limit`` it does not discard a plan that
-            arrives late. Wall time: a run whose steps hit it depends on the machine's speed (the counts say
-            whether any did; the suite reports them per cell). The paper's closed loops never reach the IPOPT rung
-            (0 IPOPT steps in ``formation-env paper``), so the budget leaves them bit for bit as without it; the
-            region-of-attraction sweep (``sweep.py``) flies without a budget, to measure the converged ladder.
+        budget: real-time budget of one control step of the fast solver, in control periods of the process's CPU
+            time (default 1.0: one period delta; None: no budget, the unbounded ladder). The SQP stops iterating at
+            it; IPOPT is started only while less than half of it is spent and stops itself after the other half
+            (``max_cpu_time``); the step then applies the best plan it has (an SQP plan that improved on the
+            shifted one, reported degraded, else the shifted plan). Every step that stopped at the budget or ended
+            over it is reported (``last_stats``: ``budget_stop``, ``over_budget``; counts ``budget_stops``,
+            ``over_budget_steps``; the suite reports their share per cell). Unlike ``time_limit`` it does not discard
+            a plan that arrives late. A run whose steps hit it depends on the CPU (``solver.py``). The paper's
+            closed loops of ``formation-env paper`` (seed 0) never reach the IPOPT rung, so the budget leaves them
+            bit for bit as without it; the region-of-attraction sweep (``sweep.py``) flies without a budget, to
+            measure the converged ladder.
         ipopt_options: extra IPOPT options (for ``solver="ipopt"`` and the IPOPT rung).
     """
 

@@ -572,11 +572,18 @@ class CondensedRti:
         within = self.speed_excess(it["vsq"]) <= o.speed_margin * self.spec.v_max
         return it["converged"] or (it["alpha"] == 1.0 and it["ratio"] >= o.accept_ratio and within)
 
+    @staticmethod
+    def _past(deadline: float | None, cpu_deadline: float | None) -> bool:
+        return ((deadline is not None and time.perf_counter() > deadline)
+                or (cpu_deadline is not None and time.process_time() > cpu_deadline))
+
     def sqp(self, z0: np.ndarray, p: np.ndarray, P: np.ndarray, U: np.ndarray, lam: np.ndarray,
-            max_iterations: int, deadline: float | None = None) -> SqpResult | None:
+            max_iterations: int, deadline: float | None = None, cpu_deadline: float | None = None
+            ) -> SqpResult | None:
         """Globalised SQP from plan U: the real-time iteration alone if the judge trusts it, else more
-        line-searched iterations until converged, ``max_iterations``, a failed line search or ``deadline`` (a
-        ``time.perf_counter()`` value). None when the first QP fails."""
+        line-searched iterations until converged, ``max_iterations``, a failed line search, ``deadline`` (a
+        ``time.perf_counter()`` value) or ``cpu_deadline`` (a ``time.process_time()`` value: the real-time budget).
+        None when the first QP fails."""
         o = self.options
         self.set_problem(z0, p, P)
         it = self.iterate(self.to_w(U), lam, o.line_search)
@@ -585,7 +592,7 @@ class CondensedRti:
         first, n, soft = it, 1, int(it["soft"])
         good = self._trusted(it)
         while not good and it["accepted"] and n < max_iterations:
-            if deadline is not None and time.perf_counter() > deadline:
+            if self._past(deadline, cpu_deadline):
                 break
             nxt = self.iterate(it["U"], it["lam"], o.line_search)
             if nxt is None:
@@ -598,6 +605,8 @@ class CondensedRti:
                 reason = f"line search found no decrease (iteration {n})"
             elif deadline is not None and time.perf_counter() > deadline:
                 reason = f"time limit reached after {n} iterations"
+            elif cpu_deadline is not None and time.process_time() > cpu_deadline:
+                reason = f"budget reached after {n} iterations"
             else:
                 reason = f"not converged after {n} iterations (predicted decrease {it['pred']:.3g})"
         return SqpResult(U=self.to_u(it["U"]), lam=it["lam"].copy(), converged=good, iterations=n, reason=reason,

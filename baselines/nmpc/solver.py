@@ -18,11 +18,13 @@ improved the merit over the shifted plan, is applied and reported ``"degraded (<
 the first call's included (there are no untimed start-up iterations).
 
 The real-time budget (``SolverOptions.budget``, in control periods of the process's CPU time; one period by default,
-for ``nmpc`` and ``nmpc-of``; ``None`` lifts it) caps the ladder's expensive rung: IPOPT is not started once the SQP
-has spent the budget, and it stops itself at the budget (IPOPT's ``max_cpu_time``). The SQP's iterations (~0.5 ms
-each) are not cut: cutting them on a loaded machine left one-iteration plans that flipped a quad. CPU time, not wall
-time: a budget in wall time binds whenever other processes share the cores, so the same seed flew differently on a
-loaded machine; the process's CPU time is what the controller would get on a core of its own. Why a budget: under
+for ``nmpc`` and ``nmpc-of``; ``None`` lifts it) bounds a step: the SQP stops iterating at it, IPOPT is started only
+while less than half of it is spent and stops itself after the other half (IPOPT's ``max_cpu_time``), so that a step
+stays within the budget plus at most one SQP iteration. CPU time, not wall time: a budget in wall time binds
+whenever other processes share the cores, so the same seed flew differently on a loaded machine; the process's CPU
+time is what the controller would get on a core of its own. It still varies with the CPU and a little with what else
+runs (caches, a shared physical core), so a closed loop in which the budget binds is not reproducible bit for bit;
+the counts say where it bound. Why a budget: under
 a persistent model mismatch (an unmodelled 50 ms motor lag) the plant never follows the plan, the shifted plan starts
 every step over the speed limit with a merit of 1e4-1e5 (the soft speed penalty), the first iteration is judged
 untrusted, and the growing oscillation ends in 25 SQP iterations and IPOPT on step after step (about 200 ms per
@@ -110,7 +112,8 @@ class OcpSolver:
         if self._ipopt is not None:
             return self._ipopt, 0.0
         t0 = time.perf_counter()
-        self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit, self.options.time_limit, self.budget)
+        cpu_limit = None if self.budget is None else 0.5 * self.budget  # the half of the budget IPOPT may use
+        self._ipopt = IpoptNlp(self.spec, self.options, self.speed_limit, self.options.time_limit, cpu_limit)
         build = time.perf_counter() - t0
         self.build_info["ipopt_build_time"] = build
         return self._ipopt, build
@@ -167,16 +170,20 @@ class OcpSolver:
         deadline = None if o.time_limit is None else t0 + o.time_limit
         if self._rti is None:
             return self._try_ipopt(z0, p, P, {"reason": "", "iterations": 0})
-        res = self._rti.sqp(z0, p, P, self.U, self.lam, o.max_sqp_iterations, deadline)
+        cpu_deadline = None if self.budget is None else cpu0 + self.budget
+        res = self._rti.sqp(z0, p, P, self.U, self.lam, o.max_sqp_iterations, deadline, cpu_deadline)
         in_time = deadline is None or time.perf_counter() < deadline
-        # the budget (CPU time) bounds the IPOPT rung (the SQP's iterations are cheap)
-        in_budget = self.budget is None or time.process_time() - cpu0 < self.budget
+        # the budget (CPU time): the SQP stops at it, and IPOPT (its own limit: the other half) starts only within
+        # the first half, so that a step stays within the budget (plus at most one SQP iteration)
+        in_budget = self.budget is None or time.process_time() - cpu0 < 0.5 * self.budget
         if res is not None and res.converged:
             self._ipopt_warm = False
             return {"rung": "rti" if res.iterations == 1 else "sqp", "U": res.U, "lam": res.lam, "sqp": res,
                     "iterations": res.iterations, "reason": ""}
         reason = "qp_failed" if res is None else res.reason
         base = {"reason": reason, "iterations": 0 if res is None else res.iterations, "sqp": res}
+        if res is not None and res.reason.startswith("budget reached"):
+            base["budget_stop"] = True
         if o.escalate_ipopt and in_time and in_budget:
             outcome = self._try_ipopt(z0, p, P, base)
             if outcome["rung"] == "ipopt":
