@@ -1,6 +1,6 @@
 """The controller registry: one name -> one factory, read by ``formation-env evaluate`` (``--controllers`` and
-``--leaders``), the robustness suite (``baselines.suite``) and the SB3 training adapters
-(``baselines.ppo.adapters.FIXED_POLICIES`` / ``make_fixed_policies``).
+``--leaders``), the robustness suite (``baselines.suite``) and the training layer's fixed policies
+(``baselines.training.fixed.make_fixed_policies``, the leaders of the SB3 and RLlib trainings).
 
 A controller is one ``register(...)`` call. Its factory has the signature
 
@@ -13,7 +13,7 @@ controller that learned the leader too returns its own leader policy and is regi
 
 A controller that can also fly the leader without a path (``nmpc``, ``pd``, ``hover``) is registered with a
 ``family``: ``family(env, **kwargs) -> {agent: policy}`` for every agent, leader included. Those are the valid
-``--leaders`` and the fixed policies of the training adapters, and their ``make`` is derived from the family.
+``--leaders`` and the fixed policies of training, and their ``make`` is derived from the family.
 
 Built-in entries:
 
@@ -29,6 +29,8 @@ Built-in entries:
 Built-in entries are registered at the end of this module, each with a factory that imports its package only when
 called (``formation-env --help`` and the env-only install stay light); a controller whose code lives in another
 package (e.g. ``baselines/rllib``) is added the same way: one ``register(...)`` line here whose factory imports it.
+The registry sits below the controllers it names: their code never imports it (a follower controller takes its
+leader as ``leader(env)``, never by name), so the names are resolved here, once, and no import runs in a circle.
 
 Example, a new follower controller in one entry (usable by ``formation-env evaluate`` and the suite at once)::
 
@@ -70,10 +72,10 @@ class Controller:
         path: ``"none"`` (``name`` only), ``"optional"`` (``name`` or ``name:PATH``), ``"required"``
             (``name:PATH`` only).
         family: ``family(env, **kwargs) -> {agent: policy}`` for every agent *including the leader*, if this
-            controller can lead (then it is a valid ``--leaders`` name and a fixed policy of the adapters).
+            controller can lead (then it is a valid ``--leaders`` name and a fixed policy of training).
         batchable: every policy ``make`` (and ``family``) returns is stateless and has ``batch(obs (E, n)) ->
             actions (E, 4)``, the same action per row as its single call: one object may fly that agent in many
-            formations at once (the leader of ``baselines.ppo.adapters.batched_leader``; the batched evaluation of
+            formations at once (the leader of ``baselines.training.leaders.batched_leader``; the batched evaluation of
             ``baselines.cells``, one ``vector_env`` per cell).
         own_leader: ``make`` returns its own leader policy and ignores ``leader`` (a controller that learned the
             leader too); tables label the leader by this controller.
@@ -172,7 +174,7 @@ def names() -> list[str]:
 
 
 def leader_names() -> list[str]:
-    """The names that can lead (``--leaders``, the adapters' fixed policies)."""
+    """The names that can lead (``--leaders``, the fixed policies of training)."""
     return [n for n, c in _REGISTRY.items() if c.can_lead]
 
 
@@ -309,7 +311,7 @@ def _ppo_from(env: Any, path: str | Path | None, leader: LeaderFactory) -> dict[
         raise RuntimeError(f"the PPO controllers need {problem}")
     from baselines.ppo.policy import make_ppo_policies
 
-    return make_ppo_policies(env, path, leader=lambda e: {"leader": leader(e)})
+    return make_ppo_policies(env, path, leader=leader)
 
 
 def _make_ppo(env: Any, path: str | None, leader: LeaderFactory) -> dict[str, Policy]:

@@ -13,7 +13,7 @@ from baselines.rollout import run_episode
 
 short = "--short" in sys.argv
 env = formation_env.parallel_env("paper-2", max_cycles=100 if short else 800)
-policies = make_ppo_policies(env, "shipped", leader="pd")  # one shared network drives every follower
+policies = make_ppo_policies(env, "shipped")  # one shared network drives every follower; the PD leader
 trajectory = run_episode(env, policies, seed=0)
 print(f"time to formation: {trajectory.time_to_formation():.2f} s, "
       f"final RMS formation error: {100 * trajectory.final_rms_error():.2f} cm, "

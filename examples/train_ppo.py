@@ -13,9 +13,10 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 import formation_env
 from baselines.pd import make_pd_policies
-from baselines.ppo.adapters import SharedFollowerVecEnv, TrainReward
-from baselines.ppo.features import FollowerFeatures
+from baselines.ppo.vec_env import SharedFollowerVecEnv
 from baselines.rollout import run_episode
+from baselines.training.features import FollowerFeatures
+from baselines.training.reward import TrainReward
 
 short = "--short" in sys.argv
 torch.set_num_threads(1)

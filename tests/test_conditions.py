@@ -262,7 +262,7 @@ def test_vector_env_reports_the_failed_follower():
 
 def test_training_adapter_rejects_a_failure():
     pytest.importorskip("stable_baselines3")
-    from baselines.ppo.adapters import SharedFollowerVecEnv
+    from baselines.ppo.vec_env import SharedFollowerVecEnv
 
     with pytest.raises(ValueError, match="failure_follower"):
         SharedFollowerVecEnv("paper-2", n_envs=1, env_options={"failure_follower": 1})

@@ -1,4 +1,4 @@
-"""``baselines.controllers``: one registry read by ``evaluate``, the suite and the training adapters."""
+"""``baselines.controllers``: one registry read by ``evaluate``, the suite and the training layer's fixed policies."""
 
 from __future__ import annotations
 
@@ -86,21 +86,22 @@ def test_registering_a_controller_makes_it_usable_by_evaluate(registered, tmp_pa
 
 def test_a_registered_leading_controller_is_a_leader_and_a_fixed_policy(registered):
     pytest.importorskip("stable_baselines3")
-    from baselines.ppo import adapters
+    from baselines.ppo.gym_env import FollowerGymEnv
+    from baselines.training.fixed import fixed_policy_names, make_fixed_policies
 
     def family(env, action=0.02):
         return {a: ConstantPolicy([action, 0, 0, 0]) for a in env.possible_agents}
 
     registered("toy-lead", family=family, description="everyone climbs")
-    assert "toy-lead" in adapters.FIXED_POLICIES and "toy-lead" in ev.parse_leaders("toy-lead,pd")
+    assert "toy-lead" in fixed_policy_names() and "toy-lead" in ev.parse_leaders("toy-lead,pd")
     env = formation_env.parallel_env("paper-2")
-    fixed = adapters.make_fixed_policies("toy-lead", env, action=0.03)
+    fixed = make_fixed_policies("toy-lead", env, action=0.03)
     assert set(fixed) == set(env.possible_agents) and fixed["leader"](None)[0] == np.float32(0.03)
-    gym_env = adapters.FollowerGymEnv("paper-2", leader="toy-lead", max_cycles=5)
+    gym_env = FollowerGymEnv("paper-2", leader="toy-lead", max_cycles=5)
     assert isinstance(gym_env.fixed["leader"], ConstantPolicy)
     fixed_names = r"\['nmpc', 'pd', 'hover', 'nmpc-of', 'nmpc-of-lag', 'toy-lead'\]"
     with pytest.raises(ValueError, match=r"unknown fixed policy 'ppo'; valid: " + fixed_names):
-        adapters.make_fixed_policies("ppo", env)
+        make_fixed_policies("ppo", env)
 
 
 def test_a_controller_that_leads_itself_is_built_once(registered):
@@ -173,10 +174,14 @@ def test_shipped_ppo_through_the_registry_matches_make_ppo_policies():
     env = formation_env.parallel_env("paper-2")
     obs, _ = env.reset(seed=0)
     via_registry = controllers.make_policies("ppo", env, leader="pd")
-    direct = make_ppo_policies(env, None, leader="pd")
+    direct = make_ppo_policies(env, None)  # the PD leader by default
     for agent in env.possible_agents:
         np.testing.assert_array_equal(via_registry[agent](obs[agent]), direct[agent](obs[agent]))
-    assert type(via_registry["leader"]).__name__ == "PDPolicy"
+    assert type(via_registry["leader"]).__name__ == "PDPolicy" and type(direct["leader"]).__name__ == "PDPolicy"
+    hovering = make_ppo_policies(env, None, leader=controllers.leader_factory("hover"))
+    assert isinstance(hovering["leader"], controllers.HoverPolicy)
+    with pytest.raises(TypeError, match=r"controllers.make_policies\('ppo', env, path, leader='pd'\)"):
+        make_ppo_policies(env, None, leader="pd")  # names are the registry's (it sits below the controllers)
 
 
 def test_hover_batch_matches_single_calls():

@@ -16,7 +16,7 @@ from baselines import controllers  # noqa: E402
 from baselines.imitation import bc, dagger, demos  # noqa: E402
 from baselines.imitation.agent_env import NUMERIC_INFOS, AgentEnv  # noqa: E402
 from baselines.imitation.seeds import TRAINING_SEED_LIMIT  # noqa: E402
-from baselines.ppo.features import FollowerFeatures  # noqa: E402
+from baselines.training.features import FollowerFeatures  # noqa: E402
 
 HAVE_MINARI = importlib.util.find_spec("minari") is not None and importlib.util.find_spec("h5py") is not None
 needs_minari = pytest.mark.skipif(not HAVE_MINARI, reason="Minari is not installed: pip install "

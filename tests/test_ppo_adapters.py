@@ -10,8 +10,10 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import formation_env  # noqa: E402
-from baselines.ppo.adapters import FollowerGymEnv, SharedFollowerVecEnv, TrainReward  # noqa: E402
-from baselines.ppo.features import FollowerFeatures  # noqa: E402
+from baselines.ppo.gym_env import FollowerGymEnv  # noqa: E402
+from baselines.ppo.vec_env import SharedFollowerVecEnv  # noqa: E402
+from baselines.training.features import FollowerFeatures  # noqa: E402
+from baselines.training.reward import TrainReward  # noqa: E402
 
 
 @pytest.mark.parametrize("leader", ["hover", "pd"])
@@ -117,7 +119,7 @@ def test_vecenv_seeding_is_reproducible_and_seed_method_works():
 
 
 def test_subprocess_vecenv_matches_in_process():
-    from baselines.ppo.adapters import SubprocSharedFollowerVecEnv
+    from baselines.ppo.subproc import SubprocSharedFollowerVecEnv
 
     local = SharedFollowerVecEnv("paper-2", n_envs=2, leader="pd", max_cycles=6, seed=4)
     sub = SubprocSharedFollowerVecEnv("paper-2", n_envs=2, n_workers=2, leader="pd", max_cycles=6, seed=4)
@@ -166,7 +168,7 @@ def test_supersuit_chain_drops_time_limit_truncated():
     assert dones.all()
     assert all("terminal_observation" in i for i in infos)
     assert not any(i.get("TimeLimit.truncated") for i in infos), (
-        "SuperSuit now reports TimeLimit.truncated; update the note in baselines/ppo/adapters.py")
+        "SuperSuit now reports TimeLimit.truncated; update the note in baselines/ppo/vec_env.py")
 
 
 def test_train_reward():
@@ -200,7 +202,7 @@ def test_relative_features_from_local_observation():
 def test_vecenv_reward_of_a_running_formation_when_another_one_ends():
     """The shaped reward's formation-error term of a formation that goes on uses its own error of the step, not the
     zero rows that ``final_info`` holds for the formations that did not end."""
-    from baselines.ppo.adapters import TrainReward
+    from baselines.training.reward import TrainReward
 
     venv = SharedFollowerVecEnv("paper-2", n_envs=2, leader="hover", max_cycles=800, seed=0)
     venv.reset()

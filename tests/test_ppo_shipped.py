@@ -27,7 +27,7 @@ def test_shipped_files_exist_and_policy_is_small():
 
 def test_shipped_policy_reaches_the_formation_on_paper_2():
     env = formation_env.parallel_env("paper-2", max_cycles=300)
-    traj = run_episode(env, make_ppo_policies(env, "shipped", leader="pd"), seed=123)
+    traj = run_episode(env, make_ppo_policies(env, "shipped"), seed=123)
     assert traj.termination_reason == ""  # ran to the time limit
     assert np.isfinite(traj.time_to_formation())  # and holds every follower within 5 cm at the end
     assert traj.final_rms_error(5.0) < 0.05
@@ -53,7 +53,7 @@ def test_shipped_policy_peak_speed_on_seed_1():
     from baselines.evaluate import episode_metrics
 
     env = formation_env.parallel_env("paper-2")
-    traj = run_episode(env, make_ppo_policies(env, "shipped", leader="pd"), seed=1)
+    traj = run_episode(env, make_ppo_policies(env, "shipped"), seed=1)
     metrics = episode_metrics(traj, env, 1)
     assert round(metrics.peak_speed, 3) == 0.280  # the figure the READMEs quote for seed 1
     assert 0.3 <= metrics.peak_speed_time <= 0.5
@@ -63,7 +63,7 @@ def test_shipped_policy_acts_from_its_own_observation_only():
     from _util import check_acts_from_own_observation
 
     env = formation_env.parallel_env("paper-2")
-    check_acts_from_own_observation(env, make_ppo_policies(env, "shipped", leader="pd"), seed=3)
+    check_acts_from_own_observation(env, make_ppo_policies(env, "shipped"), seed=3)
 
 
 def test_shipped_robust_policy_is_small_and_trained_with_the_robust_recipe():
@@ -82,6 +82,6 @@ def test_shipped_robust_policy_holds_the_formation_under_its_training_conditions
     from baselines.ppo.train import ROBUST_ENV_OPTIONS
 
     env = formation_env.parallel_env("paper-2", max_cycles=300, **ROBUST_ENV_OPTIONS)
-    traj = run_episode(env, make_ppo_policies(env, str(ROBUST_PPO_FILE), leader="pd"), seed=123)
+    traj = run_episode(env, make_ppo_policies(env, str(ROBUST_PPO_FILE)), seed=123)
     assert traj.termination_reason == ""
     assert traj.final_rms_error(5.0) < 0.10

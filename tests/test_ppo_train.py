@@ -11,8 +11,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import formation_env  # noqa: E402
+from baselines.controllers import leader_factory  # noqa: E402
 from baselines.ppo.policy import make_ppo_policies, read_meta  # noqa: E402
 from baselines.ppo.train import TrainConfig, latest_checkpoint, train  # noqa: E402
+
+hover_leader = leader_factory("hover")
 
 
 def tiny_config(**kw) -> TrainConfig:
@@ -57,7 +60,7 @@ def test_saved_policy_loads_with_sb3_and_numpy_actor_matches_predict(tiny_run):
     out, path = tiny_run
     model = PPO.load(path, device="cpu")  # the extra metadata member does not bother SB3
     env = formation_env.parallel_env("paper-2")
-    policies = make_ppo_policies(env, path, leader="hover")
+    policies = make_ppo_policies(env, path, leader=hover_leader)
     assert set(policies) == set(env.possible_agents)
     obs, _ = env.reset(seed=2)
     feats = policies["follower_1"].features(obs["follower_1"])
@@ -66,7 +69,7 @@ def test_saved_policy_loads_with_sb3_and_numpy_actor_matches_predict(tiny_run):
     assert policies["follower_1"].last_stats["solve_time"] > 0
     _fly(policies)
     # a run folder resolves to its policy.zip
-    assert make_ppo_policies(env, out, leader="hover")["follower_2"].features.size == feats.size
+    assert make_ppo_policies(env, out, leader=hover_leader)["follower_2"].features.size == feats.size
 
 
 def test_resume_continues_from_the_latest_checkpoint(tiny_run, tmp_path):
@@ -110,7 +113,7 @@ def test_behaviour_cloning_warm_start_and_vecnormalize(tmp_path):
     assert len(meta["obs_norm"]["mean"]) == 27
     profile = json.loads((tmp_path / "bc" / "profile.json").read_text())
     assert profile["bc_samples"] == 600
-    _fly(make_ppo_policies(formation_env.parallel_env("paper-2"), path, leader="pd"))
+    _fly(make_ppo_policies(formation_env.parallel_env("paper-2"), path))
 
 
 def test_train_command_cli(tmp_path):

@@ -9,8 +9,10 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import formation_env  # noqa: E402
-from baselines.ppo.adapters import SharedFollowerVecEnv, SubprocSharedFollowerVecEnv, TrainReward  # noqa: E402
+from baselines.ppo.subproc import SubprocSharedFollowerVecEnv  # noqa: E402
 from baselines.ppo.train import TrainConfig  # noqa: E402
+from baselines.ppo.vec_env import SharedFollowerVecEnv  # noqa: E402
+from baselines.training.reward import TrainReward  # noqa: E402
 
 
 def test_env_method_is_called_once_not_once_per_slot():

@@ -22,9 +22,9 @@ import pytest
 pytest.importorskip("ray.rllib")
 
 import formation_env  # noqa: E402
-from baselines.ppo.adapters import TrainReward  # noqa: E402
 from baselines.rllib.env import LEADER_VELOCITY_CAP, FormationMultiAgentEnv, policy_mapping_fn  # noqa: E402
-from baselines.rllib.features import FollowerFeatures, LeaderFeatures  # noqa: E402
+from baselines.training.features import FollowerFeatures, LeaderFeatures  # noqa: E402
+from baselines.training.reward import TrainReward  # noqa: E402
 
 B, MAX_CYCLES, SEED = 3, 10, 7
 

@@ -3,7 +3,7 @@
 import numpy as np
 
 import formation_env
-from baselines.ppo.adapters import HoverPolicy
+from baselines.controllers import HoverPolicy
 from baselines.rollout import run_episode
 from formation_env import dynamics as dyn
 

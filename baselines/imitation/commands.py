@@ -121,8 +121,8 @@ def imitate_command(expert, algorithm, agent, leader, scenario, conditions, data
     from baselines.imitation import bc
     from baselines.imitation.dagger import DaggerConfig, dagger
     from baselines.imitation.demos import follower_samples, read_config
-    from baselines.ppo.features import FollowerFeatures
     from baselines.suite import select_conditions
+    from baselines.training.features import FollowerFeatures
 
     torch.set_num_threads(1)
     try:

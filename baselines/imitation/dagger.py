@@ -31,7 +31,7 @@ import numpy as np
 
 from baselines.imitation.bc import fit_policy, numpy_actor
 from baselines.imitation.seeds import DAGGER_SEED_BASE, check_training_seeds
-from baselines.ppo.features import FollowerFeatures
+from baselines.training.features import FollowerFeatures
 
 PolicyFactory = Callable[[Any], dict]
 
@@ -120,12 +120,12 @@ def rollout(venv: Any, single: Any, student: Callable[[np.ndarray], np.ndarray],
         venv: ``formation_env.vector_env`` (E formations); ``single``: a parallel env of the same options (the
             experts' and leaders' factories build from it).
         student: ``features (n, F) -> actions (n, 4)`` (clipped here).
-        expert, leader: names of ``baselines.ppo.adapters.make_fixed_policies`` (leading controllers) or factories
+        expert, leader: names of ``baselines.training.fixed.make_fixed_policies`` (leading controllers) or factories
             ``env -> {agent: policy}``; the expert's follower policies label, the leader's leader flies.
         beta: probability that the expert's action is executed (per step and follower slot).
         seed: formation e is reset with ``seed + e``.
     """
-    from baselines.ppo.adapters import make_fixed_policies
+    from baselines.training.fixed import make_fixed_policies
 
     n_env, m = venv.num_envs, venv.n_followers
     followers = list(single.possible_agents[1:])

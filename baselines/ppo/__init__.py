@@ -1,8 +1,11 @@
 """PPO follower baselines (stable-baselines3): training adapters, training, saved policies, CLI commands.
 
-* ``baselines.ppo.adapters``: ``SharedFollowerVecEnv`` (parameter-shared followers as SB3 VecEnv slots, fixed
-  leader) and ``FollowerGymEnv`` (one follower as a single-agent Gymnasium env).
-* ``baselines.ppo.train``: ``TrainConfig`` and ``train`` (checkpoints, TensorBoard, resume, evaluation callback).
+* ``baselines.ppo.vec_env``: ``SharedFollowerVecEnv`` (parameter-shared followers as SB3 VecEnv slots, fixed
+  leader); ``baselines.ppo.subproc``: the same split over processes; ``baselines.ppo.gym_env``: ``FollowerGymEnv``
+  (one follower as a single-agent Gymnasium env). Their reward, features and fixed policies are the training layer's
+  (``baselines.training``), shared with RLlib.
+* ``baselines.ppo.train``: ``TrainConfig`` and ``train`` (checkpoints, TensorBoard, resume, evaluation callback);
+  ``baselines.ppo.fit``: behaviour cloning of an SB3 actor (the warm start, and the imitation students).
 * ``baselines.ppo.policy``: ``make_ppo_policies(env, path)`` -> ``{agent: policy}`` from a saved policy
   (``path=None``: the shipped paper-2 policy in ``baselines/ppo/shipped/``).
 * ``baselines.ppo.commands``: the ``train`` and ``evaluate`` click commands of ``formation-env``.
@@ -13,9 +16,9 @@ Needs the ``train`` extra (stable-baselines3, torch).
 from __future__ import annotations
 
 _LAZY = {
-    "SharedFollowerVecEnv": "baselines.ppo.adapters",
-    "FollowerGymEnv": "baselines.ppo.adapters",
-    "TrainReward": "baselines.ppo.adapters",
+    "SharedFollowerVecEnv": "baselines.ppo.vec_env",
+    "FollowerGymEnv": "baselines.ppo.gym_env",
+    "TrainReward": "baselines.training.reward",
     "TrainConfig": "baselines.ppo.train",
     "train": "baselines.ppo.train",
     "make_ppo_policies": "baselines.ppo.policy",

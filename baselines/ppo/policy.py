@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from baselines.files import write_atomic
-from baselines.ppo.features import FollowerFeatures
+from baselines.training.features import FollowerFeatures
 
 META_NAME = "formation_ppo.json"
 SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
@@ -189,17 +189,19 @@ def load_policy(path: str | Path | None = None) -> tuple[Any, dict]:
     return PPO.load(p, device="cpu"), read_meta(p)
 
 
-def make_ppo_policies(env: Any, path: str | Path | None = None, leader: str | Any = "pd",
-                      leader_kwargs: dict | None = None) -> dict[str, Any]:
-    """Policies for every agent of ``env``: the saved PPO policy for every follower, a fixed leader.
+def make_ppo_policies(env: Any, path: str | Path | None = None, leader: Any = None) -> dict[str, Any]:
+    """Policies for every agent of ``env``: the saved PPO policy for every follower, and ``leader(env)``.
 
     Args:
         env: a ``formation_env.parallel_env`` (its follower layout must match the one the policy was trained on).
         path: saved policy (``None`` / ``"shipped"`` = the shipped paper-2 follower policy).
-        leader: ``"pd"``, ``"nmpc"``, ``"hover"`` or a factory ``env -> policies``.
+        leader: ``env -> leader policy`` (or ``env -> {"leader": policy, ...}``); None: the PD leader
+            (``baselines.pd``). A leader by name (``"nmpc"``, ``"hover"`` ...) is the registry's:
+            ``baselines.controllers.make_policies("ppo", env, path, leader="nmpc")``.
     """
-    from baselines.ppo.adapters import make_fixed_policies
-
+    if isinstance(leader, str):
+        raise TypeError(f"make_ppo_policies: leader must be a factory env -> policy, got the name {leader!r}; for a "
+                        f"leader by name use baselines.controllers.make_policies('ppo', env, path, leader={leader!r})")
     model, meta = load_policy(path)
     base = getattr(env, "unwrapped", env)
     followers = base.possible_agents[1:]
@@ -210,5 +212,11 @@ def make_ppo_policies(env: Any, path: str | Path | None = None, leader: str | An
                          f"features have shape {(features.size,)} (trained with other env options?)")
     actor = NumpyActor(model.policy)
     policies: dict[str, Any] = {f: PPOFollowerPolicy(actor, features, meta.get("obs_norm")) for f in followers}
-    policies["leader"] = make_fixed_policies(leader, env, **(leader_kwargs or {}))["leader"]
+    if leader is None:
+        from baselines.pd import make_pd_policies
+
+        policies["leader"] = make_pd_policies(env)["leader"]
+    else:
+        chosen = leader(env)
+        policies["leader"] = chosen["leader"] if isinstance(chosen, dict) else chosen
     return policies

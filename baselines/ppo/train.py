@@ -41,13 +41,6 @@ import numpy as np
 
 from baselines import controllers
 from baselines.files import write_atomic
-from baselines.ppo.adapters import (
-    SharedFollowerVecEnv,
-    SubprocSharedFollowerVecEnv,
-    TrainReward,
-    make_fixed_policies,
-)
-from baselines.ppo.features import FEATURE_SETS, FollowerFeatures
 from baselines.ppo.policy import (
     NumpyActor,
     PPOFollowerPolicy,
@@ -55,7 +48,13 @@ from baselines.ppo.policy import (
     policy_load_problem,
     save_policy,
 )
+from baselines.ppo.subproc import SubprocSharedFollowerVecEnv
+from baselines.ppo.vec_env import SharedFollowerVecEnv
 from baselines.seeds import TRAIN_BC_OFFSET, TRAIN_EVAL_OFFSET
+from baselines.training.features import FEATURE_SETS, FollowerFeatures
+from baselines.training.fixed import make_fixed_policies
+from baselines.training.hyperparameters import PPO_DEFAULTS
+from baselines.training.reward import TrainReward
 from formation_env.config import EnvConfig
 from formation_env.validation import check_int, check_real, check_seed
 
@@ -152,19 +151,19 @@ class TrainConfig:
     crash_penalty: float = TrainReward.crash_penalty
     n_steps: int = 1024
     batch_size: int = 512
-    n_epochs: int = 10
-    learning_rate: float = 3e-4
+    n_epochs: int = PPO_DEFAULTS.n_epochs  # PPO's defaults are defined once, shared with RLlib
+    learning_rate: float = PPO_DEFAULTS.learning_rate
     lr_final_fraction: float = 0.1
     target_kl: float | None = 0.02
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    log_std_init: float = -2.0
-    net_arch: list[int] = field(default_factory=lambda: [64, 64])
-    activation: str = "tanh"
+    gamma: float = PPO_DEFAULTS.gamma
+    gae_lambda: float = PPO_DEFAULTS.gae_lambda
+    clip_range: float = PPO_DEFAULTS.clip_range
+    ent_coef: float = PPO_DEFAULTS.ent_coef
+    vf_coef: float = PPO_DEFAULTS.vf_coef
+    max_grad_norm: float = PPO_DEFAULTS.max_grad_norm
+    log_std_init: float = PPO_DEFAULTS.log_std_init
+    net_arch: list[int] = field(default_factory=lambda: list(PPO_DEFAULTS.net_arch))
+    activation: str = PPO_DEFAULTS.activation
     bc_samples: int = 0
     bc_epochs: int = 30
     bc_noise: float = 0.05
@@ -526,10 +525,10 @@ def collect_demonstrations(cfg: TrainConfig, n_samples: int, seed: int) -> tuple
 
 def behaviour_clone(model: Any, venv: Any, cfg: TrainConfig, seed: int, log=print) -> dict:
     """Fit the actor mean to PD actions and the critic to the returns (see module docstring;
-    ``baselines.imitation.bc.fit_policy``)."""
+    ``baselines.ppo.fit.fit_policy``)."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from baselines.imitation.bc import fit_policy
+    from baselines.ppo.fit import fit_policy
 
     start = time.time()
     x, y, g = collect_demonstrations(cfg, cfg.bc_samples, seed)

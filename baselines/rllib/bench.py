@@ -20,7 +20,8 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-from baselines.rllib.config import RLlibTrainConfig, build_ppo_config
+from baselines.rllib.algorithm import build_ppo_config
+from baselines.rllib.config import RLlibTrainConfig
 
 
 def _pz_env_creator(env_config: dict) -> Any:

@@ -1,12 +1,10 @@
-"""Training settings (``RLlibTrainConfig``) and the RLlib ``PPOConfig`` built from them (new API stack).
+"""Training settings of an RLlib run (``RLlibTrainConfig``) and the names of its modules; plain data, no Ray: a run
+folder's settings and checkpoints are read without it (``baselines.rllib.checkpoints``), and the RLlib ``PPOConfig``
+is built from them in ``baselines.rllib.algorithm``.
 
-Multi-agent PPO: one ``"leader"`` module and one ``"follower"`` module shared by every follower, mapped by
-``baselines.rllib.env.policy_mapping_fn``; with a fixed leader (``leader="pd"`` / ``"nmpc"``) only the follower
-module exists and is trained (``policies_to_train``), the leader being flown inside the env.
-
-Step counts: one env step of ``FormationMultiAgentEnv`` is one control step of B formations, so the batch is
-counted in agent steps (``count_steps_by="agent_steps"``): ``batch_size`` agent steps per iteration, summed over
-runners and modules; ``minibatch_size`` rows of each module per SGD step (RLlib's rule for multi-agent batches).
+Multi-agent PPO: one ``"leader"`` module (``LEADER_MODULE``) and one ``"follower"`` module (``FOLLOWER_MODULE``)
+shared by every follower; with a fixed leader (``leader="pd"`` / ``"nmpc"``) only the follower module exists and is
+trained, the leader being flown inside the env.
 """
 
 from __future__ import annotations
@@ -16,11 +14,17 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from baselines.ppo.adapters import TrainReward
-from baselines.rllib.env import FOLLOWER_MODULE, LEADER_MODULE, LEADER_VELOCITY_L1, LEADERS, policy_mapping_fn
+from baselines.training.hyperparameters import PPO_DEFAULTS
+from baselines.training.reward import TrainReward
 
 CONFIG_FILE = "rllib_config.json"
 """The run folder's record of the settings (checked on ``--resume``)."""
+LEADER_MODULE, FOLLOWER_MODULE = "leader", "follower"
+"""The RLlib module IDs (``baselines.rllib.env.policy_mapping_fn`` maps every agent to one of them)."""
+LEADERS = ("learned", "pd", "nmpc")
+"""``RLlibTrainConfig.leader``: a leader module trained jointly, or a fixed leader flown inside the env."""
+LEADER_VELOCITY_L1 = 2.0
+"""Default weight [s/m] of the learned leader's extra tracking term min(||v_hat_L - v_L||, cap) (eq. 19)."""
 
 
 @dataclass(frozen=True)
@@ -35,11 +39,11 @@ class RLlibTrainConfig:
         batch_size: agent steps per training iteration (summed over runners and modules).
         minibatch_size: rows of each module per SGD minibatch.
         num_epochs: SGD passes over each batch.
-        learning_rate, gamma, lambda_, clip_param, entropy_coeff, grad_clip: PPO's.
+        learning_rate, gamma, lambda_, clip_param, entropy_coeff, grad_clip: PPO's (defaults ``PPO_DEFAULTS``).
         vf_clip_param: RLlib clips each sample's squared value error at this (its default 10 stops the value
             function from learning returns of tens, the crash penalty's scale: the gradient of a clipped sample is
             0), so it is off (inf) by default.
-        vf_loss_coeff: weight of the value loss (SB3's vf_coef 0.5).
+        vf_loss_coeff: weight of the value loss (SB3's vf_coef).
         hidden: hidden layer sizes of the policy and value MLPs.
         log_std_init: initial log std of the actions (``FormationPPOModule``).
         max_cycles: training episode length in steps (None: the scenario's, 800).
@@ -55,17 +59,17 @@ class RLlibTrainConfig:
     formations_per_runner: int = 32
     batch_size: int = 16384
     minibatch_size: int = 1024
-    num_epochs: int = 10
-    learning_rate: float = 3e-4
-    gamma: float = 0.99
-    lambda_: float = 0.95
-    clip_param: float = 0.2
-    entropy_coeff: float = 0.0
+    num_epochs: int = PPO_DEFAULTS.n_epochs  # PPO's defaults are defined once, shared with SB3
+    learning_rate: float = PPO_DEFAULTS.learning_rate
+    gamma: float = PPO_DEFAULTS.gamma
+    lambda_: float = PPO_DEFAULTS.gae_lambda
+    clip_param: float = PPO_DEFAULTS.clip_range
+    entropy_coeff: float = PPO_DEFAULTS.ent_coef
     vf_clip_param: float = math.inf
-    vf_loss_coeff: float = 0.5
-    grad_clip: float = 0.5
-    hidden: tuple[int, ...] = (64, 64)
-    log_std_init: float = -2.0
+    vf_loss_coeff: float = PPO_DEFAULTS.vf_coef
+    grad_clip: float = PPO_DEFAULTS.max_grad_norm
+    hidden: tuple[int, ...] = PPO_DEFAULTS.net_arch
+    log_std_init: float = PPO_DEFAULTS.log_std_init
     max_cycles: int | None = None
     leader_velocity_l1: float = LEADER_VELOCITY_L1
     reward: dict = field(default_factory=lambda: TrainReward().as_dict())
@@ -120,54 +124,3 @@ class RLlibTrainConfig:
         mine, theirs = asdict(self), asdict(other)
         return [f"{k}: {theirs[k]!r} (checkpoint) -> {mine[k]!r} (given)" for k in mine
                 if k not in self.RESUMABLE and mine[k] != theirs[k]]
-
-
-def module_spaces(cfg: RLlibTrainConfig) -> dict[str, tuple[Any, Any]]:
-    """(observation space, action space) of each module, from a probe env (B = 1)."""
-    from baselines.rllib.env import FormationMultiAgentEnv
-
-    probe = FormationMultiAgentEnv({**cfg.env_config(), "num_formations": 1})
-    return dict(probe.module_spaces)
-
-
-def build_ppo_config(cfg: RLlibTrainConfig, env: Any = None, env_config: dict | None = None):
-    """The ``PPOConfig`` of ``cfg`` (new API stack). ``env`` replaces ``FormationMultiAgentEnv`` (the benchmark's
-    ``ParallelPettingZooEnv`` reference), with ``env_config``."""
-    from ray.rllib.algorithms.ppo import PPOConfig
-    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
-
-    from baselines.rllib.callbacks import FormationMetricsCallback
-    from baselines.rllib.env import FormationMultiAgentEnv
-    from baselines.rllib.module import FormationPPOModule
-    from baselines.rllib.runner import FormationEnvRunner
-
-    spaces = module_spaces(cfg)
-    model_config = {"fcnet_hiddens": list(cfg.hidden), "fcnet_activation": "tanh", "head_fcnet_hiddens": [],
-                    "vf_share_layers": False, "log_std_init": cfg.log_std_init}
-    specs = {name: RLModuleSpec(module_class=FormationPPOModule, observation_space=spaces[name][0],
-                                action_space=spaces[name][1], model_config=model_config)
-             for name in cfg.modules}
-    runners = max(cfg.num_env_runners, 1)
-    fragment = max(cfg.batch_size // runners, 1)
-    config = (
-        PPOConfig()
-        .api_stack(enable_rl_module_and_learner=True, enable_env_runner_and_connector_v2=True)
-        .environment(env=env or FormationMultiAgentEnv, env_config=env_config or cfg.env_config(),
-                     disable_env_checking=True, normalize_actions=False, clip_actions=False)
-        .env_runners(env_runner_cls=FormationEnvRunner, num_env_runners=cfg.num_env_runners, num_envs_per_env_runner=1,
-                     rollout_fragment_length=fragment, num_cpus_per_env_runner=1, episodes_to_numpy=False)
-        .multi_agent(count_steps_by="agent_steps", policies=set(cfg.modules), policy_mapping_fn=policy_mapping_fn,
-                     policies_to_train=list(cfg.modules))
-        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs=specs))
-        .training(train_batch_size_per_learner=fragment * runners, minibatch_size=cfg.minibatch_size,
-                  num_epochs=cfg.num_epochs, lr=cfg.learning_rate, gamma=cfg.gamma, lambda_=cfg.lambda_,
-                  clip_param=cfg.clip_param, entropy_coeff=cfg.entropy_coeff, vf_clip_param=cfg.vf_clip_param,
-                  vf_loss_coeff=cfg.vf_loss_coeff,
-                  grad_clip=cfg.grad_clip, use_kl_loss=False)
-        .learners(num_learners=0)
-        .callbacks(FormationMetricsCallback)
-        .debugging(seed=cfg.seed, log_level="ERROR")
-        .reporting(metrics_num_episodes_for_smoothing=20)
-    )
-    return config

@@ -13,8 +13,8 @@ that controller (PD: one compiled call over the B leaders) and only followers ar
 
 ## Observations, actions, rewards
 * observations: ``LeaderFeatures`` / ``FollowerFeatures("relative")`` of each agent's own observation
-  (``baselines.rllib.features``); actions: ``Box(-1, 1, (4,))``, the env's normalised actions.
-* rewards: ``TrainReward`` of the SB3 path (``baselines.ppo.adapters``), imported, not copied: the env's reward
+  (``baselines.training.features``); actions: ``Box(-1, 1, (4,))``, the env's normalised actions.
+* rewards: ``TrainReward`` of the training layer (``baselines.training.reward``, the SB3 path's too): the env's reward
   (minus the stage cost of eq. 12 / eq. 17) clipped at ``-env_clip``, plus the alive bonus, minus
   ``formation_l1`` x the agent's formation error (a follower: its ||e|| of eq. 9b; the leader: the followers'
   RMS, its ``formation_error`` info), minus the crash penalty on a real termination. The leader also pays
@@ -51,13 +51,11 @@ from gymnasium import spaces
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
 import formation_env
-from baselines.ppo.adapters import TrainReward, batched_leader
-from baselines.rllib.features import FollowerFeatures, LeaderFeatures
+from baselines.rllib.config import FOLLOWER_MODULE, LEADER_MODULE, LEADER_VELOCITY_L1, LEADERS
+from baselines.training.features import FollowerFeatures, LeaderFeatures
+from baselines.training.leaders import batched_leader
+from baselines.training.reward import TrainReward
 
-LEADER_MODULE, FOLLOWER_MODULE = "leader", "follower"
-LEADERS = ("learned", "pd", "nmpc")
-LEADER_VELOCITY_L1 = 2.0
-"""Default weight [s/m] of the learned leader's extra tracking term min(||v_hat_L - v_L||, cap) (eq. 19)."""
 LEADER_VELOCITY_CAP = 0.25
 """Cap [m/s] of the tracking error in that term (at most 0.5 per step with the default weight)."""
 

@@ -2,7 +2,7 @@
 
 Each module of a checkpoint (``learner_group/learner/rl_module/{leader,follower}``) is loaded with
 ``RLModule.from_checkpoint``, and its actor (encoder MLP and policy head) is copied into numpy: ``policy(obs)``
-computes the agent's features (``baselines.rllib.features``) from its own observation and returns the
+computes the agent's features (``baselines.training.features``) from its own observation and returns the
 deterministic action (the mean of RLlib's Gaussian), clipped to [-1, 1], as ``baselines.rollout.run_episode``
 expects. A checkpoint that learned the leader flies its own leader and says so (``LEARNED_LEADER`` /
 ``policies["leader"].learned``); otherwise the leader is ``leader(env)``, the one the user asked for.
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from baselines.rllib.checkpoints import MODULE_DIR, CheckpointError, read_marker, resolve_checkpoint
-from baselines.rllib.env import FOLLOWER_MODULE, LEADER_MODULE
-from baselines.rllib.features import FollowerFeatures, LeaderFeatures
+from baselines.rllib.config import FOLLOWER_MODULE, LEADER_MODULE
+from baselines.training.features import FollowerFeatures, LeaderFeatures
 
 logger = logging.getLogger(__name__)
 SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"

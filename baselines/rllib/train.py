@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from baselines.files import write_atomic
+from baselines.rllib.algorithm import build_ppo_config
 from baselines.rllib.checkpoints import (
     CheckpointError,
     load_run_config,
@@ -27,7 +28,7 @@ from baselines.rllib.checkpoints import (
     read_marker,
     save_checkpoint,
 )
-from baselines.rllib.config import CONFIG_FILE, RLlibTrainConfig, build_ppo_config
+from baselines.rllib.config import CONFIG_FILE, RLlibTrainConfig
 
 METRICS_FILE = "metrics.csv"
 FORMATION_KEYS = ("episodes", "length", "terminated", "leader_env_return", "follower_env_return",
