@@ -9,9 +9,6 @@ import click
 
 from formation_env.validation import MAX_SEED
 
-NMPC_SOLVERS = ("fast", "ipopt", "rti", "auto")
-"""The ``solver`` names ``baselines.nmpc.make_policies`` accepts (its ``SOLVER_ALIASES``; a test keeps them equal)."""
-
 
 def _check_one_scenario(param: click.Parameter, value: str) -> str:
     from formation_env.scenarios import scenario_names
@@ -32,7 +29,28 @@ def check_scenario(ctx: click.Context, param: click.Parameter, value):
     return _check_one_scenario(param, value)
 
 
-solver_choice = click.Choice(NMPC_SOLVERS)
+class NmpcSolverChoice(click.Choice):
+    """The ``solver`` names ``baselines.nmpc.make_policies`` accepts: its ``SOLVER_ALIASES``, read when a value is
+    checked or the help shows them (the NMPC, and so CasADi, is imported then, not with the command line)."""
+
+    def __init__(self) -> None:
+        super().__init__(())
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        try:
+            from baselines.nmpc.policies import SOLVER_ALIASES
+        except ImportError as exc:
+            raise click.UsageError(f"the NMPC needs the 'nmpc' extra (pip install 'formation-env[nmpc]'): {exc}"
+                                   ) from None
+        return tuple(SOLVER_ALIASES)
+
+    @choices.setter
+    def choices(self, value) -> None:  # click.Choice.__init__ assigns it; the names are the NMPC's
+        pass
+
+
+solver_choice = NmpcSolverChoice()
 
 
 class FiniteFloatRange(click.FloatRange):

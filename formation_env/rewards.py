@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 import numba
 import numpy as np
 
-from formation_env.dynamics import QuadrotorParams, _rotation_row
+from formation_env.dynamics import QuadrotorParams, _rotation_row, hover_input
 
 LEADER_ERROR_MODES = ("sum", "sum_of_squares")
 
@@ -107,24 +107,38 @@ class CostWeights:
         return asdict(self)
 
 
+def input_scale_of(hover_thrust: float, tau_xy_per_newton: float, tau_z_max: float) -> np.ndarray:
+    """u_scale = [m g, a_l m g / 4, a_l m g / 4, tau_z_max] of the input cost, from the hover thrust m g, the roll /
+    pitch torque bound per newton a_l / 4 and the yaw torque bound: the one definition, of the env's reward
+    (``input_scale``) and of the NMPC's input cost (``baselines.nmpc.model.InputLimits.u_scale``)."""
+    return np.array([hover_thrust, hover_thrust * tau_xy_per_newton, hover_thrust * tau_xy_per_newton, tau_z_max])
+
+
 def input_scale(params: QuadrotorParams) -> np.ndarray:
-    """u_scale = [m g, a_l m g / 4, a_l m g / 4, tau_z_max] of the input cost."""
-    hover = params.hover_thrust
-    return np.array([hover, hover * params.tau_xy_max_per_newton, hover * params.tau_xy_max_per_newton,
-                     params.tau_z_max])
+    """u_scale = [m g, a_l m g / 4, a_l m g / 4, tau_z_max] of the input cost (``input_scale_of``)."""
+    return input_scale_of(params.hover_thrust, params.tau_xy_max_per_newton, params.tau_z_max)
 
 
 def input_error(u: np.ndarray, params: QuadrotorParams) -> np.ndarray:
     """e_u = (u - u_hover) / u_scale, the dimensionless input deviation of the input cost (..., 4)."""
     u = np.asarray(u, dtype=np.float64)
-    hover = np.array([params.hover_thrust, 0.0, 0.0, 0.0])
-    return (u - hover) / input_scale(params)
+    return (u - hover_input(params)) / input_scale(params)
+
+
+def unit_attitude_error(qx, qy, qz):
+    """e_R(R(q), I) = 1/2 tr(I - R(q)) = 2 (qx^2 + qy^2 + qz^2) of a unit quaternion (Lee et al. 2010, eq. 8; the
+    paper's eq. 9 with R_hat = I), in [0, 2]: the one definition. Plain arithmetic, so that it serves numpy, the
+    compiled stage cost (``_unit_attitude_error``) and the NMPC's CasADi cost (``baselines.nmpc.model``) alike."""
+    return 2.0 * (qx * qx + qy * qy + qz * qz)
+
+
+_unit_attitude_error = numba.njit(cache=True, inline="always")(unit_attitude_error)
 
 
 def attitude_error(q: np.ndarray) -> np.ndarray:
-    """e_R(R, I) = 1/2 tr(I - R(q)) (Lee et al. 2010, eq. 8) for quaternions (..., 4) xyzw; in [0, 2]."""
+    """e_R(R, I) (``unit_attitude_error``) for quaternions (..., 4) xyzw, each normalised first; in [0, 2]."""
     q = np.asarray(q, dtype=np.float64)
-    return 2.0 * (q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2) / np.sum(q * q, axis=-1)
+    return unit_attitude_error(q[..., 0], q[..., 1], q[..., 2]) / np.sum(q * q, axis=-1)
 
 
 @numba.njit(cache=True)
@@ -168,8 +182,7 @@ def stage_costs(
     n_lost = 0
     n_team = 0
     for i in range(n):
-        qx, qy, qz = states[i, 6], states[i, 7], states[i, 8]
-        e_r = 2.0 * (qx * qx + qy * qy + qz * qz)
+        e_r = _unit_attitude_error(states[i, 6], states[i, 7], states[i, 8])
         c = q_a * e_r * e_r
         for a in range(4):
             e_u = (u[i, a] - u_hover[i, a]) / u_scale[i, a]

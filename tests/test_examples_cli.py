@@ -154,12 +154,14 @@ def test_bad_solver_and_counts_are_usage_errors(tmp_path):
     assert not (tmp_path / "t").exists()  # rejected before anything ran
 
 
-def test_cli_solver_names_match_the_nmpc():
+def test_cli_solver_names_are_the_nmpcs():
     pytest.importorskip("casadi")
-    from baselines.cli_options import NMPC_SOLVERS
+    from baselines.cli_options import solver_choice
     from baselines.nmpc.policies import SOLVER_ALIASES
 
-    assert set(NMPC_SOLVERS) == set(SOLVER_ALIASES)
+    assert solver_choice.choices == tuple(SOLVER_ALIASES)
+    result = CliRunner().invoke(main, ["paper", "--solver", "nope"])
+    assert result.exit_code == 2 and all(name in result.output for name in SOLVER_ALIASES), result.output
 
 
 def test_cli_paper_short_run_writes_figures_and_table(tmp_path):

@@ -16,11 +16,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-try:  # the simulator's constants; fall back to the documented values when formation_env is absent
-    from formation_env.dynamics import RK4_SUBSTEPS, QuadrotorParams
-except ImportError:  # pragma: no cover - formation_env is part of this repository
-    RK4_SUBSTEPS = 2
-    QuadrotorParams = None  # type: ignore[assignment,misc]
+from formation_env.dynamics import RK4_SUBSTEPS  # the simulator's constants and cost terms, not copies
+from formation_env.rewards import input_scale_of, unit_attitude_error
 
 STATE_DIM = 13
 INPUT_DIM = 4
@@ -100,10 +97,11 @@ def discrete_step(xi, u, params, dt: float, substeps: int = RK4_SUBSTEPS, distur
 def attitude_error(q, r_hat=None):
     """Attitude error e_R(R, R_hat) = 1/2 tr(I - R_hat^T R) (Lee et al. 2010, eq. 8; paper eq. 9).
 
-    With the desired attitude R_hat = I of section 5 (default) this is 2 (qx^2 + qy^2 + qz^2) for a unit q.
+    With the desired attitude R_hat = I of section 5 (default) this is 2 (qx^2 + qy^2 + qz^2) for a unit q, the
+    env's ``formation_env.rewards.unit_attitude_error`` (the reward's term) applied to the CasADi entries.
     """
     if r_hat is None:
-        return 2.0 * (q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+        return unit_attitude_error(q[0], q[1], q[2])
     r = rotation_matrix(q)
     return 0.5 * (3.0 - ca.trace(ca.mtimes(ca.DM(r_hat).T, r)))
 
@@ -131,9 +129,9 @@ class InputLimits:
 
     @property
     def u_scale(self) -> np.ndarray:
-        """Scale of the input cost: ``[m g, a_l m g / 4, a_l m g / 4, tau_z_max]`` (as ``rewards.input_error``)."""
-        return np.array([self.hover_thrust, self.lever * self.hover_thrust, self.lever * self.hover_thrust,
-                         self.tau_z_max])
+        """Scale of the input cost: ``[m g, a_l m g / 4, a_l m g / 4, tau_z_max]``, the env's
+        (``formation_env.rewards.input_scale_of``, that of the reward's ``input_error``)."""
+        return input_scale_of(self.hover_thrust, self.lever, self.tau_z_max)
 
     @property
     def lbu(self) -> np.ndarray:

@@ -40,7 +40,7 @@ import numpy as np
 
 import formation_env
 from baselines.rollout import FORMATION_THRESHOLD  # success threshold on every follower's error (5 cm)
-from formation_env.dynamics import QUAT, VEL, rotation_matrix
+from formation_env.dynamics import QUAT, VEL, quat_multiply, rotation_matrix
 from formation_env.scenarios import make_scenario
 from formation_env.termination import termination_name
 
@@ -72,18 +72,6 @@ def quat_from_ypr(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0)
         cr * cp * cy + sr * sp * sy,
     ])
     return q / np.linalg.norm(q)
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of scalar-last quaternions (``R(a * b) = R(a) R(b)``)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
 
 
 def yaw_pitch_roll_deg(q: np.ndarray) -> tuple[float, float, float]:
