@@ -12,6 +12,7 @@ from click.core import ParameterSource
 from baselines.cli import evaluate_command  # noqa: F401  (re-exported: it used to live here)
 from baselines.cli_options import check_scenario, finite_float, seed_range
 from baselines.ppo.train import FLOAT_RANGES, TrainConfig
+from baselines.training.features import FEATURE_SETS
 
 _DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.default is not f.default_factory}
 
@@ -35,7 +36,7 @@ def _float(name: str) -> click.ParamType:
               help="Formations stepped side by side in this process (each gives M follower slots).")
 @click.option("--n-workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes the formations are split over (SubprocSharedFollowerVecEnv); 1 = in-process.")
-@click.option("--features", type=click.Choice(["relative", "raw"]), default="relative", show_default=True)
+@click.option("--features", type=click.Choice(FEATURE_SETS), default=_DEFAULTS["features"], show_default=True)
 @click.option("--normalize-obs/--no-normalize-obs", default=False, show_default=True,
               help="VecNormalize on the observations (statistics saved inside the policy).")
 @click.option("--bc-samples", type=click.IntRange(min=0), default=0, show_default=True,

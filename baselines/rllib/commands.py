@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from baselines.cli_options import check_scenario, finite_float, seed_range
-from baselines.rllib.config import RLlibTrainConfig
+from baselines.rllib.config import LEADERS, RLlibTrainConfig
 
 _DEFAULTS = {f.name: f.default for f in fields(RLlibTrainConfig) if f.default is not f.default_factory}
 
@@ -37,7 +37,7 @@ def rllib_group() -> None:
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Run folder, e.g. runs/NAME.")
 @click.option("--address", default=None, help="Ray cluster address (default: RAY_ADDRESS, else a local Ray).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its newest complete checkpoint.")
-@click.option("--leader", type=click.Choice(["learned", "pd", "nmpc"]), default=_DEFAULTS["leader"],
+@click.option("--leader", type=click.Choice(LEADERS), default=_DEFAULTS["leader"],
               show_default=True, help="learned: train a leader module too; pd / nmpc: a fixed leader.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=_DEFAULTS["batch_size"], show_default=True,
               help="Agent steps per iteration (summed over runners).")
