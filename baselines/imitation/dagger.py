@@ -251,7 +251,7 @@ def save_data(path: str | Path, x: np.ndarray, y: np.ndarray) -> Path:
     """The aggregated DAgger data as ``.npz`` (``x``: features, ``y``: expert labels), written atomically."""
     import io
 
-    from baselines.ppo.policy import write_atomic
+    from baselines.files import write_atomic
 
     buffer = io.BytesIO()
     np.savez_compressed(buffer, x=x, y=y)

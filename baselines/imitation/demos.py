@@ -41,9 +41,9 @@ from typing import Any
 
 import numpy as np
 
+from baselines.files import write_atomic
 from baselines.imitation.agent_env import NUMERIC_INFOS, numeric_info
 from baselines.imitation.seeds import DEMO_SEED_BASE, check_training_seeds
-from baselines.ppo.policy import write_atomic
 
 FORMAT = 1
 CONFIG_NAME = "demos.json"
