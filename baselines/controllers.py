@@ -29,8 +29,9 @@ Built-in entries:
 Built-in entries are registered at the end of this module, each with a factory that imports its package only when
 called (``formation-env --help`` and the env-only install stay light); a controller whose code lives in another
 package (e.g. ``baselines/rllib``) is added the same way: one ``register(...)`` line here whose factory imports it.
-The registry sits below the controllers it names: their code never imports it (a follower controller takes its
-leader as ``leader(env)``, never by name), so the names are resolved here, once, and no import runs in a circle.
+The controllers' own code never imports the registry (a follower controller takes its leader as ``leader(env)``,
+never by name): names are resolved here and by the training layer above it (``baselines.training.fixed``), so no
+import runs in a circle.
 
 Example, a new follower controller in one entry (usable by ``formation-env evaluate`` and the suite at once)::
 

@@ -181,7 +181,7 @@ def test_shipped_ppo_through_the_registry_matches_make_ppo_policies():
     hovering = make_ppo_policies(env, None, leader=controllers.leader_factory("hover"))
     assert isinstance(hovering["leader"], controllers.HoverPolicy)
     with pytest.raises(TypeError, match=r"controllers.make_policies\('ppo', env, path, leader='pd'\)"):
-        make_ppo_policies(env, None, leader="pd")  # names are the registry's (it sits below the controllers)
+        make_ppo_policies(env, None, leader="pd")  # names are the registry's: the controllers never import it
 
 
 def test_hover_batch_matches_single_calls():
