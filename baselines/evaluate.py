@@ -48,7 +48,7 @@ from baselines.intervals import (
     format_interval,
     rate_interval,
     scaled,
-    stratified_bootstrap,
+    two_level_bootstrap,
 )
 from baselines.rollout import FORMATION_THRESHOLD, HOLD_SECONDS, Trajectory
 from baselines.seeds import EVAL_SEED_BASE, check_disjoint, expand_seed_set
@@ -328,7 +328,7 @@ def _figures(metrics: Sequence[EpisodeMetrics], settings: IntervalSettings, with
              keep: Callable[[EpisodeMetrics], bool] = lambda m: True, statistic: Callable = np.mean) -> None:
         strata = [[pick(m) for m in g if keep(m)] for g in groups]
         if with_intervals:
-            est = stratified_bootstrap(strata, statistic, settings)
+            est = two_level_bootstrap(strata, statistic, settings)
         else:
             values = np.array([v for s in strata for v in s], dtype=np.float64)
             values = values[np.isfinite(values)]

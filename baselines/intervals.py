@@ -3,15 +3,20 @@
 Every rate and mean the project prints carries a 95 % interval computed here, with one setting for all of them
 (``IntervalSettings``, written into every table and CSV):
 
-* **rates** (share of episodes that reached the formation, crashed ...): the Wilson score interval of k successes in
-  n episodes (``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``) when the episodes are one sample; when
-  they come from several training seeds, the stratified bootstrap below (the episodes of one seed are not
-  independent of each other's policy, so one binomial over all of them would be too narrow);
-* **means** (time to formation, final RMS error, speed violations, compute): the percentile bootstrap of
-  ``scipy.stats.bootstrap`` over episodes, **stratified** by training seed: each seed's episodes are resampled
-  within that seed (rliable's stratified bootstrap, with the seeds as strata), so every resample keeps every seed's
-  share of the episodes. The interval is then conditional on these training seeds; the per-seed spread of a figure
-  is reported beside it (``baselines.evaluate.summarise``).
+* **rates** (share of episodes that reached the formation, crashed ...) of one policy: the Wilson score interval of
+  k successes in n episodes (``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``);
+* **means** (time to formation, final RMS error, speed violations, compute) of one policy: the percentile bootstrap
+  of ``scipy.stats.bootstrap`` over episodes;
+* a **seed set** (several training seeds of one recipe; rates and means alike): the two-level bootstrap
+  (``two_level_bootstrap``): each resample draws the training seeds with replacement, then each drawn seed's
+  episodes with replacement (the hierarchical bootstrap of Davison and Hinkley, *Bootstrap Methods and their
+  Application*, 1997, sec. 3.8, which scipy does not provide). The interval so covers the variation between
+  training runs, not only between episodes: with 2 seeds it is wide, as it should be. (Resampling the episodes
+  within each seed only, rliable's stratified bootstrap with the seeds as strata, would give an interval conditional
+  on these seeds: the first version did so, and two seeds of 0.65 and 1.06 cm read "0.80 [0.79, 0.80]".) The
+  per-seed spread of a figure is reported beside it (``baselines.evaluate.summarise``);
+* ``stratified_bootstrap`` (each stratum resampled within itself) is the aggregate's tool across conditions
+  (``baselines.aggregate``: the conditions are rliable's tasks).
 
 The bootstrap draws from its own generator seeded with ``IntervalSettings.seed``: the same inputs give the same
 interval. ``rliable`` itself is not used: version 1.2.0 caps ``arch`` below 8, and arch 7.2 does not import with the
@@ -59,10 +64,10 @@ class IntervalSettings:
 
     def describe(self) -> str:
         """One sentence for ``suite.md`` / ``table.md``."""
-        return (f"Intervals: {self.level:.0%}; rates by the Wilson score interval (one sample) or the stratified "
-                f"bootstrap (several training seeds), means by the stratified percentile bootstrap over episodes "
-                f"(strata: training seeds), {self.n_resamples} resamples, generator seed {self.seed} "
-                "(`baselines.intervals`).")
+        return (f"Intervals: {self.level:.0%}; rates by the Wilson score interval, means by the percentile "
+                f"bootstrap over episodes; a seed set (several training seeds) by the two-level bootstrap (training "
+                f"seeds, then episodes within each, resampled), {self.n_resamples} resamples, generator seed "
+                f"{self.seed} (`baselines.intervals`).")
 
     def columns(self) -> dict[str, object]:
         """The settings as CSV columns (one value per row)."""
@@ -139,16 +144,43 @@ def stratified_bootstrap(strata: Sequence[Sequence[float]], statistic: Callable[
     return estimate, min(lo, estimate), max(hi, estimate)
 
 
+def two_level_bootstrap(groups: Sequence[Sequence[float]], statistic: Callable[[np.ndarray], float] = np.mean,
+                        settings: IntervalSettings = DEFAULT_INTERVALS) -> Interval:
+    """``(statistic(all samples), lo, hi)`` for samples grouped by training seed: the percentile interval of the
+    two-level bootstrap (module docstring): each of ``settings.n_resamples`` resamples draws as many groups as there
+    are, with replacement, then each drawn group's samples with replacement, and pools them.
+
+    Non-finite samples are dropped, and groups left empty; with one group left it is ``stratified_bootstrap``."""
+    arrays = _clean_strata(groups)
+    if len(arrays) < 2:
+        return stratified_bootstrap(arrays, statistic, settings)
+    pooled = np.concatenate(arrays)
+    estimate = float(statistic(pooled))
+    if np.all(pooled == pooled[0]):
+        return estimate, estimate, estimate
+    rng = np.random.default_rng(settings.seed)
+    n_groups = len(arrays)
+    values = np.empty(settings.n_resamples)
+    for b in range(settings.n_resamples):
+        drawn = rng.integers(n_groups, size=n_groups)
+        values[b] = statistic(np.concatenate([arrays[g][rng.integers(arrays[g].size, size=arrays[g].size)]
+                                              for g in drawn]))
+    tail = 100.0 * (1.0 - settings.level) / 2.0
+    lo, hi = (float(v) for v in np.percentile(values, [tail, 100.0 - tail]))
+    return estimate, min(lo, estimate), max(hi, estimate)
+
+
 def rate_interval(outcomes_by_stratum: Sequence[Sequence[bool]], settings: IntervalSettings = DEFAULT_INTERVALS
                   ) -> Interval:
-    """The share of True outcomes with its interval: Wilson for one stratum, the stratified bootstrap for several."""
+    """The share of True outcomes with its interval: Wilson for one group of episodes, the two-level bootstrap for
+    several (the training seeds of a seed set)."""
     strata = [np.asarray(s, dtype=bool).ravel() for s in outcomes_by_stratum]
     strata = [s for s in strata if s.size]
     if not strata:
         return NAN_INTERVAL
     if len(strata) == 1:
         return wilson(int(strata[0].sum()), int(strata[0].size), settings.level)
-    return stratified_bootstrap([s.astype(np.float64) for s in strata], np.mean, settings)
+    return two_level_bootstrap([s.astype(np.float64) for s in strata], np.mean, settings)
 
 
 def scaled(interval: Interval, factor: float) -> Interval:

@@ -97,3 +97,21 @@ def test_probability_of_improvement_and_iqm():
     share, lo, hi = ag.profile([[0.2, 0.4, 0.9, 1.1]], np.array([0.0, 0.5, 1.0, 2.0]))
     np.testing.assert_array_equal(share, [1.0, 0.5, 0.25, 0.0])
     assert np.all(lo <= share) and np.all(share <= hi)
+
+
+def test_a_seed_set_interval_covers_the_variation_between_training_seeds():
+    """Two training seeds whose episodes sit at 0.65 and 1.06 cm: the two-level bootstrap (seeds, then episodes)
+    spans most of the gap between them, as the seeds disagree; resampling within each seed only (the stratified
+    bootstrap) would be a few hundredths wide. One group is the ordinary bootstrap over episodes; reproducible."""
+    rng = np.random.default_rng(3)
+    seeds = [0.65 + 0.01 * rng.standard_normal(20), 1.06 + 0.01 * rng.standard_normal(20)]
+    est, lo, hi = iv.two_level_bootstrap(seeds)
+    assert est == pytest.approx(np.concatenate(seeds).mean())
+    assert lo < 0.70 and hi > 1.00  # draws of (a, a) and (b, b) are a quarter of the resamples each
+    _, s_lo, s_hi = iv.stratified_bootstrap(seeds)
+    assert s_hi - s_lo < 0.02
+    assert iv.two_level_bootstrap(seeds) == (est, lo, hi)
+    assert iv.two_level_bootstrap(seeds[:1]) == iv.stratified_bootstrap(seeds[:1])
+    # rates of a seed set: the same two-level bootstrap; a seed that always reached and one that never did
+    r_est, r_lo, r_hi = iv.rate_interval([[True] * 10, [False] * 10])
+    assert r_est == 0.5 and r_lo == 0.0 and r_hi == 1.0
