@@ -7,7 +7,8 @@ Every rate and mean the project prints carries a 95 % interval computed here, wi
   k successes in n episodes (``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``);
 * **means** (time to formation, final RMS error, speed violations, compute) of one policy: the percentile bootstrap
   of ``scipy.stats.bootstrap`` over episodes;
-* a **seed set** (several training seeds of one recipe; rates and means alike): the two-level bootstrap
+* a **seed set** (several training seeds of one recipe; rates, widened to contain the pooled Wilson interval, and
+  means): the two-level bootstrap
   (``two_level_bootstrap``): each resample draws the training seeds with replacement, then each drawn seed's
   episodes with replacement (the hierarchical bootstrap of Davison and Hinkley, *Bootstrap Methods and their
   Application*, 1997, sec. 3.8, which scipy does not provide). The interval so covers the variation between
@@ -172,15 +173,19 @@ def two_level_bootstrap(groups: Sequence[Sequence[float]], statistic: Callable[[
 
 def rate_interval(outcomes_by_stratum: Sequence[Sequence[bool]], settings: IntervalSettings = DEFAULT_INTERVALS
                   ) -> Interval:
-    """The share of True outcomes with its interval: Wilson for one group of episodes, the two-level bootstrap for
-    several (the training seeds of a seed set)."""
+    """The share of True outcomes with its interval: Wilson for one group of episodes; for several (the training
+    seeds of a seed set) the two-level bootstrap, widened to contain the Wilson interval of the pooled episodes (a
+    bootstrap of outcomes that are all equal has no width: 40 of 40 would read [100, 100])."""
     strata = [np.asarray(s, dtype=bool).ravel() for s in outcomes_by_stratum]
     strata = [s for s in strata if s.size]
     if not strata:
         return NAN_INTERVAL
     if len(strata) == 1:
         return wilson(int(strata[0].sum()), int(strata[0].size), settings.level)
-    return two_level_bootstrap([s.astype(np.float64) for s in strata], np.mean, settings)
+    est, lo, hi = two_level_bootstrap([s.astype(np.float64) for s in strata], np.mean, settings)
+    pooled = np.concatenate(strata)
+    _, w_lo, w_hi = wilson(int(pooled.sum()), int(pooled.size), settings.level)
+    return est, min(lo, w_lo), max(hi, w_hi)
 
 
 def scaled(interval: Interval, factor: float) -> Interval:

@@ -115,3 +115,5 @@ def test_a_seed_set_interval_covers_the_variation_between_training_seeds():
     # rates of a seed set: the same two-level bootstrap; a seed that always reached and one that never did
     r_est, r_lo, r_hi = iv.rate_interval([[True] * 10, [False] * 10])
     assert r_est == 0.5 and r_lo == 0.0 and r_hi == 1.0
+    # all 40 reached: not a zero-width interval, at least Wilson's of the pooled episodes
+    assert iv.rate_interval([[True] * 20, [True] * 20])[1:] == pytest.approx(iv.wilson(40, 40)[1:])
