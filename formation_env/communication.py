@@ -45,37 +45,6 @@ class CommConfig:
                                                            self.delay_steps, minimum=0, maximum=100_000))
 
 
-def broadcast_message(leader_state: np.ndarray, v_hat_L: np.ndarray) -> np.ndarray:
-    """w_L of eq. 8: the leader's state and its current reference velocity, shape (16,)."""
-    return np.concatenate([leader_state, v_hat_L])
-
-
-class BroadcastChannel:
-    """The leader -> followers channel. Holds, per follower, the last received message and its age."""
-
-    def __init__(self, n_followers: int, config: CommConfig) -> None:
-        self.n_followers = n_followers
-        self.config = config
-        self._history = np.zeros((config.delay_steps + 1, MESSAGE_DIM))
-        self._head = 0
-        self.received = np.zeros((n_followers, MESSAGE_DIM))
-        self.age = np.zeros(n_followers)
-
-    def reset(self, message: np.ndarray) -> None:
-        """Prime the channel with the initial broadcast (see module docstring)."""
-        self._history[:] = message
-        self._head = 0
-        self.received[:] = message
-        self.age[:] = self.config.delay_steps
-
-    def transmit(self, message: np.ndarray, rng: np.random.Generator) -> None:
-        """Broadcast ``message`` at the current step and deliver what arrives now to each follower."""
-        got = draw_deliveries(self.config.loss_probability, self.n_followers, rng)
-        head = np.array([self._head])
-        transmit_row(message, self._history, head, self.received, self.age, got, self.config.delay_steps)
-        self._head = int(head[0])
-
-
 _ALL_DELIVERED = np.ones(0, dtype=np.bool_)
 
 

@@ -34,26 +34,27 @@ STATE_BOUNDS = np.array([POSITION_BOUND] * 3 + [VELOCITY_BOUND] * 3 + [1.0] * 4 
 @numba.njit(cache=True)
 def _check(states: np.ndarray, active: np.ndarray, cos_max_tilt: float, collision_distance: float,
            bounds: np.ndarray, ground: bool) -> int:
-    """0 = fine, 1 = flipped (body z tilted past the limit), 2 = collision, 3 = non-finite state, 4 = a state
-    component beyond ``bounds``, 6 = on the ground (z <= 0, when ``ground``); over the quads in the team
-    (``active``)."""
+    """The team's termination code (the named ``*_CODE`` constants): ``NOT_TERMINATED_CODE``, ``NONFINITE_CODE``
+    (a non-finite state), ``OUT_OF_BOUNDS_CODE`` (a state component beyond ``bounds``), ``FLIPPED_CODE`` (body z
+    tilted past the limit), ``GROUND_CODE`` (z <= 0, when ``ground``), ``COLLISION_CODE``, checked in this order over
+    the quads in the team (``active``)."""
     n = states.shape[0]
     for i in range(n):
         for j in range(states.shape[1]):
             if active[i] and not np.isfinite(states[i, j]):
-                return 3
+                return NONFINITE_CODE
     for i in range(n):
         for j in range(states.shape[1]):
             if active[i] and abs(states[i, j]) > bounds[j] + 1e-9:
-                return 4
+                return OUT_OF_BOUNDS_CODE
     for i in range(n):
         qx, qy = states[i, 6], states[i, 7]
         if active[i] and 1.0 - 2.0 * (qx * qx + qy * qy) < cos_max_tilt:  # R(q)[2, 2] = cos(tilt)
-            return 1
+            return FLIPPED_CODE
     if ground:
         for i in range(n):
             if active[i] and states[i, 2] <= 0.0:
-                return 6
+                return GROUND_CODE
     limit = collision_distance * collision_distance
     for i in range(n):
         for j in range(i + 1, n):
@@ -63,8 +64,8 @@ def _check(states: np.ndarray, active: np.ndarray, cos_max_tilt: float, collisio
             dy = states[i, 1] - states[j, 1]
             dz = states[i, 2] - states[j, 2]
             if dx * dx + dy * dy + dz * dz < limit:
-                return 2
-    return 0
+                return COLLISION_CODE
+    return NOT_TERMINATED_CODE
 
 
 @numba.njit(cache=True)
@@ -116,15 +117,6 @@ def termination_name(code: int) -> str:
     if int(code) != code or not 0 <= code < len(TERMINATION_REASONS):
         raise ValueError(f"unknown termination code {code!r}; codes: {dict(enumerate(TERMINATION_REASONS))}")
     return TERMINATION_REASONS[int(code)]
-
-
-def termination_reason(states: np.ndarray, cos_max_tilt: float, collision_distance: float,
-                       ground: bool = False) -> str:
-    """Why the team's episode must end now ("" if it need not): a tilt whose cosine is below ``cos_max_tilt``
-    (``cos(radians(scenario.max_tilt_deg))``), two quads closer than ``collision_distance`` [m], a non-finite
-    state, a state beyond ``STATE_BOUNDS``, or (``ground``) a quad at z <= 0."""
-    active = np.ones(states.shape[0], dtype=np.bool_)
-    return TERMINATION_REASONS[_check(states, active, cos_max_tilt, collision_distance, STATE_BOUNDS, ground)]
 
 
 def start_problem(states: np.ndarray, names: list[str], cos_max_tilt: float, collision_distance: float,

@@ -5,7 +5,7 @@ import pytest
 
 import formation_env
 from formation_env import dynamics as dyn
-from formation_env.communication import BroadcastChannel, CommConfig
+from formation_env.communication import CommConfig, draw_deliveries, transmit_row
 from formation_env.sensing import SensingNoise, measure, relative_geometry
 
 
@@ -81,29 +81,66 @@ def test_noise_is_seeded_and_keeps_unit_bearing():
     assert np.linalg.norm(beta) == pytest.approx(1.0, abs=1e-6)
 
 
+class Channel:
+    """One formation's channel through the functions the world's step uses (``draw_deliveries``, ``transmit_row``)."""
+
+    def __init__(self, n_followers, config, message):
+        self.config = config
+        self.history = np.tile(message, (config.delay_steps + 1, 1))  # primed as FormationWorld.reset_formations
+        self.head = np.zeros(1, dtype=np.int64)
+        self.received = np.tile(message, (n_followers, 1))
+        self.age = np.full(n_followers, float(config.delay_steps))
+
+    def transmit(self, message, rng):
+        got = draw_deliveries(self.config.loss_probability, len(self.received), rng)
+        transmit_row(message, self.history, self.head, self.received, self.age, got, self.config.delay_steps)
+
+
 def test_channel_delay_returns_message_from_k_steps_ago():
-    ch = BroadcastChannel(2, CommConfig(delay_steps=3))
-    ch.reset(np.zeros(16))
+    ch = Channel(2, CommConfig(delay_steps=3), np.zeros(16))
     rng = np.random.default_rng(0)
     for k in range(1, 10):
         ch.transmit(np.full(16, float(k)), rng)
         assert np.all(ch.received == max(k - 3, 0)) and np.all(ch.age == 3)
 
 
+def test_world_channel_delivers_the_leader_state_of_d_steps_ago():
+    venv = formation_env.vector_env("paper-2", 2, seed=0, message_delay=3)
+    venv.reset()
+    world, leader = venv.world, []
+    for _ in range(8):
+        leader.append(world.states[:, 0].copy())
+        climb = np.tile(np.array([0.2, 0.0, 0.0, 0.0], np.float32), (2, 1))
+        _, _, terminated, truncated, _ = venv.step({"leader": climb, "followers": np.zeros((2, 2, 4), np.float32)})
+        assert not (terminated | truncated).any()  # no autoreset
+    leader.append(world.states[:, 0].copy())
+    # broadcast at step k, held at step k + 3, by every follower (no loss)
+    assert np.all(world.age == 3)
+    np.testing.assert_array_equal(world.received[:, :, :13], np.repeat(leader[-4][:, None], 2, axis=1))
+    assert not np.array_equal(leader[-4], leader[-1])
+
+
 def test_channel_loss_ages_and_rate():
-    ch = BroadcastChannel(1000, CommConfig(loss_probability=0.3))
-    ch.reset(np.zeros(16))
+    ch = Channel(1000, CommConfig(loss_probability=0.3), np.zeros(16))
     rng = np.random.default_rng(0)
     ch.transmit(np.ones(16), rng)
     got = ch.age == 0
     # binomial(1000, 0.7): 5 sigma ~ 72
     assert abs(got.sum() - 700) < 72
     assert np.all(ch.received[got] == 1) and np.all(ch.received[~got] == 0) and np.all(ch.age[~got] == 1)
-    ch = BroadcastChannel(2, CommConfig(loss_probability=1.0))
-    ch.reset(np.zeros(16))
+    ch = Channel(2, CommConfig(loss_probability=1.0), np.zeros(16))
     for _ in range(5):
         ch.transmit(np.ones(16), rng)
     assert np.all(ch.age == 5) and np.all(ch.received == 0) and np.all(np.isfinite(ch.received))
+
+
+def test_dead_helpers_are_gone():
+    """The channel, the message and the termination check have one path, the one the world's step takes."""
+    from formation_env import communication, termination
+
+    for module, name in ((communication, "BroadcastChannel"), (communication, "broadcast_message"),
+                         (termination, "termination_reason")):
+        assert not hasattr(module, name), name
 
 
 def test_env_message_age_under_loss_and_delay():
