@@ -2,10 +2,11 @@
 
 A page asks for a table with a marker line ``<!-- table: NAME ARG ... -->``; ``on_page_markdown`` replaces it with
 the Markdown that ``TABLES[NAME](*ARGS)`` returns. Field names, sizes, slices, bounds, defaults and values come from
-the code objects (``ObservationLayout``, ``EnvConfig`` and the other option dataclasses, the world's
-``METRIC_NAMES``, a live env's infos, ``TERMINATION_REASONS``, the limits of ``formation_env.validation`` ...), the
-meanings from their docstrings. Only the meanings of the info keys and the termination reasons are written here
-(``INFO_MEANINGS``, ``TERMINATION_MEANINGS``), because the code has no per-key text for them; every generator raises
+the code objects (``ObservationLayout``, ``EnvConfig`` and the other option dataclasses, the metric declaration
+``formation_env.metrics.METRICS`` (name, unit, scope, meaning), a live env's infos, ``TERMINATION_REASONS``, the
+limits of ``formation_env.validation`` ...), the meanings from their docstrings. Only the meanings of the other info
+keys and of the termination reasons are written here (``INFO_MEANINGS``, ``TERMINATION_MEANINGS``), because the code
+has no per-key text for them; every generator raises
 when the code has a field that has no meaning, so a new field cannot be left out of the docs silently
 (``tests/test_docs.py``). An unknown table name or a bad argument also raises, which fails the build.
 
@@ -334,23 +335,14 @@ def actions_table() -> str:
 # ---------------------------------------------------------------------------------------------- infos and metrics
 
 INFO_MEANINGS = {
-    "formation_error": "‖chi_hat_{F_i L} - chi_{F_i L}‖ [m], the error of eq. 9b **in the follower's body frame** "
-                       "(the leader's: the followers' RMS). A follower yawed by psi that sits on its slot rotated by "
-                       "psi about the leader reads 0",
-    "slot_error": "the inertial distance to the slot, ‖x_L - chi_hat_{F_i L} - x_F‖ [m] (R_hat = I, section 5); that "
-                  "yawed follower reads ‖R(psi) chi_hat - chi_hat‖ (the leader's: the followers' RMS)",
-    "velocity_error": "‖e_v‖ [m/s] of eq. 9 (follower: body frame, against the leader's reference velocity)",
-    "attitude_error": "e_R = 1/2 tr(I - R)",
-    "speed": "‖v‖ [m/s]",
-    "speed_violation": "max(0, ‖v‖ - v_max) [m/s] (eq. 3)",
     "connected": "the follower is inside the leader's radius r (the leader: all followers of the team are)",
     "action_clipped": "the agent's action left the box [-1, 1] and was clipped",
-    "message_age": "age of the agent's held broadcast [steps] (0 = fresh; the leader: 0)",
     "termination_reason": "why the episode ended, an int code (0: it did not; the codes are in the next table)",
     "active": "the follower is in the team (False from the step its motors stop, option `failure_follower`)",
     "failed": "the follower's motors stopped in this step (option `failure_follower`)",
 }
-"""The meaning of every info key (``leader_<key>`` of ``vector_env`` is the leader's ``<key>``)."""
+"""The meaning of every info key that is not a metric (the metrics' meanings are ``formation_env.metrics.METRICS``;
+``leader_<key>`` of ``vector_env`` is the leader's ``<key>``)."""
 
 
 @functools.cache
@@ -367,19 +359,27 @@ def live_infos() -> tuple[dict, dict]:
     return infos["leader"], vinfos
 
 
+def _meanings() -> dict[str, str]:
+    """Every info key's meaning: the metrics' from their declaration, then ``INFO_MEANINGS``."""
+    from formation_env import metrics
+
+    return {**{m.name: m.meaning for m in metrics.METRICS if m.info}, **INFO_MEANINGS}
+
+
 def _info_meaning(key: str) -> str:
-    if key in INFO_MEANINGS:
-        return INFO_MEANINGS[key]
-    if key.startswith("leader_") and key[len("leader_"):] in INFO_MEANINGS:
+    meanings = _meanings()
+    if key in meanings:
+        return meanings[key]
+    if key.startswith("leader_") and key[len("leader_"):] in meanings:
         return f"the leader's `{key[len('leader_'):]}`"
-    raise ValueError(f"info key {key!r} has no meaning in docs/hooks.py INFO_MEANINGS")
+    raise ValueError(f"info key {key!r} has no meaning: not in formation_env.metrics.METRICS nor in docs/hooks.py "
+                     "INFO_MEANINGS")
 
 
 @table("infos")
 def infos_table(front_end: str) -> str:
     """The infos of ``parallel_env`` (per agent) or ``vector_env`` (arrays), read from live envs after a reset."""
-    from formation_env.env import PRIVILEGED_INFOS
-    from formation_env.world import METRIC_NAMES
+    from formation_env.metrics import METRIC_NAMES, PRIVILEGED_INFOS
 
     parallel, vector = live_infos()
     if front_end == "parallel":
@@ -403,21 +403,23 @@ def infos_table(front_end: str) -> str:
 
 @table("metrics")
 def metrics_table() -> str:
-    """The rows of the world's per-agent metrics array ``metrics`` (B, len(METRIC_NAMES), M + 1)."""
-    from formation_env.world import METRIC_NAMES
+    """The rows of the world's per-agent metrics array ``metrics`` (B, len(METRICS), M + 1), from their declaration
+    ``formation_env.metrics.METRICS`` (name, unit, scope, meaning)."""
+    from formation_env.metrics import METRICS
 
     parallel, vector = live_infos()
     rows = []
-    for i, name in enumerate(METRIC_NAMES):
-        if name == "cost":
-            used = "the reward is its negative"
+    for i, metric in enumerate(METRICS):
+        name = metric.name
+        if not metric.info:
+            used = "- (the reward is its negative)"
         else:
             keys = [k for k in (name, f"leader_{name}") if k in parallel or k in vector]
             if not keys:
                 raise ValueError(f"metric {name!r} is in no info of parallel_env or vector_env")
             used = ", ".join(_code(k) for k in keys)
-        rows.append([str(i), _code(name), used])
-    return _md_table(["row", "metric", "info keys"], rows)
+        rows.append([str(i), _code(name), metric.unit, metric.scope, used, metric.meaning])
+    return _md_table(["row", "metric", "unit", "scope", "info keys", "meaning"], rows)
 
 
 # ---------------------------------------------------------------------------------------------- termination

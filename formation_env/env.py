@@ -60,6 +60,7 @@ from pettingzoo import ParallelEnv
 from formation_env import actions as act
 from formation_env import dynamics
 from formation_env.config import EnvConfig
+from formation_env.metrics import INFO_METRIC_NAMES, INFO_METRIC_ROWS, PRIVILEGED_INFOS  # noqa: F401 (re-exported)
 from formation_env.observations import ObservationLayout
 from formation_env.scenarios import Scenario, make_scenario
 from formation_env.termination import FAILED_CODE, STATE_BOUNDS, TERMINATION_CODES, start_problem
@@ -68,9 +69,6 @@ from formation_env.world import FormationWorld
 
 LEADER = "leader"
 RESET_OPTIONS = ("initial_states",)
-PRIVILEGED_INFOS = ("formation_error", "slot_error", "velocity_error", "attitude_error", "speed", "speed_violation")
-"""Info keys computed from the true, noise-free states (and, for followers, the leader's reference velocity, which
-only the leader observes): for evaluation and logging only, never as a policy's input."""
 STATE_FIELDS = (("x", slice(0, 3)), ("v", slice(3, 6)), ("q", slice(6, 10)), ("omega", slice(10, 13)))
 
 
@@ -187,7 +185,7 @@ class FormationParallelEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         if self._renderer is not None:
             self._renderer.reset()
-        observations, _, infos, _ = self._outputs(np.zeros(len(self.possible_agents), dtype=bool))
+        observations, _, infos = self._outputs(np.zeros(len(self.possible_agents), dtype=bool))
         if self.render_mode == "human":
             self._render_human()
         return observations, infos
@@ -206,9 +204,8 @@ class FormationParallelEnv(ParallelEnv):
             full[index], full_clipped[index] = action_rows, clipped
             action_rows, clipped = full, full_clipped
         self._world.step(action_rows[None])  # eqs. 4, 2, 8, 5-6, 12/17, in the world's compiled step
-        observations, rewards, infos, reason = self._outputs(clipped, live)
-        terminated = bool(reason)
-        truncated = (not terminated) and self._k >= self.max_cycles
+        observations, rewards, infos = self._outputs(clipped, live)
+        terminated, truncated = bool(self._world.terminated[0]), bool(self._world.truncated[0])  # the world's
         terminations = dict.fromkeys(live, terminated)
         truncations = dict.fromkeys(live, truncated)
         if self._world.plant.failure_follower and self._world.failed_now[0].any():
@@ -233,25 +230,22 @@ class FormationParallelEnv(ParallelEnv):
         ``live``, default all)."""
         w = self._world
         leader_obs, follower_obs = w.leader_obs[0].copy(), w.follower_obs[0].copy()
-        per_agent = w.metrics[0]  # cost, formation, velocity, attitude error, speed, violation, age, slot
         reason = TERMINATION_CODES[w.reason[0]]  # an int that prints as its name
         agents = self.possible_agents
         observations = {LEADER: leader_obs, **dict(zip(agents[1:], follower_obs))}
-        rewards = dict(zip(agents, (-per_agent[0]).tolist()))
+        rewards = dict(zip(agents, w.reward[0].tolist()))  # the world's (the last step's; unused after a reset)
         visible = w.visible[0]
         connected = [bool((visible | ~w.active[0, 1:]).all()), *visible.tolist()]  # the leader: the whole team
+        # the metric infos (formation_env.metrics), one column per agent, then the others (metrics.INFO_KEYS)
+        columns = w.metrics[0, INFO_METRIC_ROWS, :].T.tolist()
         infos = {
-            a: {
-                "formation_error": f, "velocity_error": v, "attitude_error": e, "connected": c, "speed": s,
-                "speed_violation": sv, "action_clipped": cl, "message_age": age, "termination_reason": reason,
-                "slot_error": se,
-            }
-            for a, (_, f, v, e, s, sv, age, se), c, cl in zip(agents, per_agent.T.tolist(), connected,
-                                                               clipped.tolist())
+            a: {**dict(zip(INFO_METRIC_NAMES, values)), "connected": c, "action_clipped": cl,
+                "termination_reason": reason}
+            for a, values, c, cl in zip(agents, columns, connected, clipped.tolist())
         }
         if live is not None and len(live) < len(agents):
             observations, rewards, infos = ({a: d[a] for a in live} for d in (observations, rewards, infos))
-        return observations, rewards, infos, reason
+        return observations, rewards, infos
 
     def _validated_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         if not isinstance(actions, dict):

@@ -57,18 +57,17 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from formation_env import actions as act
+from formation_env.metrics import INFO_KEYS as _PARALLEL_INFO_KEYS
+from formation_env.metrics import INFO_METRIC_NAMES, ROW
 from formation_env.scenarios import Scenario
 from formation_env.vector import FormationVectorEnv
-from formation_env.world import METRIC_NAMES
 
 GROUPS = ("leader", "follower")
-INFO_KEYS = ("formation_error", "velocity_error", "attitude_error", "connected", "speed", "speed_violation",
-             "action_clipped", "message_age", "termination_reason", "slot_error", "active")
+INFO_KEYS = (*_PARALLEL_INFO_KEYS, "active")
 """The infos a ``FormationTorchRLEnv`` can return per agent: the parallel env's (in its order), then ``active``."""
 DEFAULT_INFOS = ("formation_error", "slot_error", "termination_reason")
 """The infos returned by default: the formation and slot errors (the task's figures of merit) and why it ended."""
-_METRIC_INFOS = ("formation_error", "velocity_error", "attitude_error", "speed", "speed_violation", "message_age",
-                 "slot_error")
+_METRIC_INFOS = INFO_METRIC_NAMES
 
 
 class FormationTorchRLEnv(EnvBase):
@@ -228,7 +227,7 @@ class FormationTorchRLEnv(EnvBase):
         values = np.empty((len(names), e, m + 1), dtype=np.float32)
         for j, name in enumerate(names):  # one array copy per key (not per agent or formation)
             if name in _METRIC_INFOS:
-                values[j] = w.metrics[:, METRIC_NAMES.index(name)]
+                values[j] = w.metrics[:, ROW[name]]
             elif name == "connected":  # the leader: the whole team (as parallel_env)
                 values[j, :, 0] = (w.visible | ~w.active[:, 1:]).all(axis=1)
                 values[j, :, 1:] = w.visible

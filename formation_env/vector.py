@@ -81,6 +81,7 @@ from gymnasium.vector.utils import batch_space
 
 from formation_env import actions as act
 from formation_env.config import EnvConfig
+from formation_env.metrics import vector_metric_infos
 from formation_env.observations import ObservationLayout
 from formation_env.rendering import BatchRenderer, FormationFrames
 from formation_env.scenarios import Scenario, make_scenario
@@ -302,16 +303,10 @@ class FormationVectorEnv:
     def _infos(self, clipped: np.ndarray) -> dict[str, np.ndarray]:
         """Views into the world's outputs of this step (an autoreset writes the new episodes' rows into them, after
         ``final_info`` was copied)."""
-        metrics = self.world.metrics
-        follower, leader = metrics[:, :, 1:], metrics[:, :, 0]
         return {
-            "formation_error": follower[:, 1], "velocity_error": follower[:, 2], "attitude_error": follower[:, 3],
-            "speed": follower[:, 4], "speed_violation": follower[:, 5], "message_age": follower[:, 6],
-            "slot_error": follower[:, 7], "leader_slot_error": leader[:, 7],
-            "connected": self.world.visible, "action_clipped": clipped[:, 1:],
-            "leader_formation_error": leader[:, 1], "leader_velocity_error": leader[:, 2],
-            "leader_attitude_error": leader[:, 3], "leader_speed": leader[:, 4], "leader_speed_violation": leader[:, 5],
-            "leader_action_clipped": clipped[:, 0], "termination_reason": self.world.reason,
+            **vector_metric_infos(self.world.metrics),  # formation_env.metrics: name (E, M), leader_<name> (E,)
+            "connected": self.world.visible, "action_clipped": clipped[:, 1:], "leader_action_clipped": clipped[:, 0],
+            "termination_reason": self.world.reason,
             **self._team_infos(),
         }
 

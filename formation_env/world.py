@@ -32,9 +32,8 @@ torch imported (``baselines/bench_vector.py``). What this cannot fix: torch's ow
 the steps, spins after each (its wait policy is read at ``import torch``); there ``OMP_WAIT_POLICY=PASSIVE`` in the
 environment before Python starts (or ``torch.set_num_threads(1)``) is the user's lever (docs/vector-env.md, "Threads").
 
-Per-agent metrics of the last step, ``metrics`` (B, 8, M + 1), rows in ``METRIC_NAMES`` order: stage cost (the
-reward is its negative; the crash penalty on a non-finite or out-of-bounds end), formation error, velocity error,
-attitude error, speed, speed violation, message age, slot error.
+Per-agent metrics of the last step, ``metrics`` (B, len(METRICS), M + 1): the rows that ``formation_env.metrics``
+declares (``METRICS``: name, unit, scope, meaning), in its order; the kernels write them at its row constants.
 """
 
 from __future__ import annotations
@@ -51,6 +50,18 @@ from formation_env import dynamics
 from formation_env.communication import MESSAGE_DIM, draw_deliveries, transmit_row
 from formation_env.config import EnvConfig
 from formation_env.disturbances import _plant_inputs, _rest_on_ground
+from formation_env.metrics import (
+    ATTITUDE_ERROR,
+    COST,
+    FORMATION_ERROR,
+    MESSAGE_AGE,
+    METRIC_NAMES,  # noqa: F401 (formation_env.world.METRIC_NAMES, which the docs name)
+    N_METRICS,
+    SLOT_ERROR,
+    SPEED,
+    SPEED_VIOLATION,
+    VELOCITY_ERROR,
+)
 from formation_env.observations import ObservationBuilder, _fill_observations
 from formation_env.paths import PATHS
 from formation_env.rewards import input_scale, slot_errors, stage_costs
@@ -58,9 +69,6 @@ from formation_env.scenarios import DisplacedStart, ReferenceTable, Scenario
 from formation_env.sensing import _measure_rows, draw_noise, relative_geometry
 from formation_env.termination import DISCONNECTED_CODE, STATE_BOUNDS, TERMINATION_REASONS, UNDEFINED_COST, _check
 
-METRIC_NAMES = ("cost", "formation_error", "velocity_error", "attitude_error", "speed", "speed_violation",
-                "message_age", "slot_error")
-N_METRICS = len(METRIC_NAMES)
 UNDEFINED_COST_CODES = np.array([TERMINATION_REASONS.index(r) for r in UNDEFINED_COST], dtype=np.int64)
 PARALLEL_MIN_FORMATIONS = 32  # below this, the serial kernel is faster than waking numba's threads
 ARENA_FIELDS = ("_limit_rows", "_param_rows", "history", "_applied", "_gain_rows", "_force_rows", "_true_u", "states",
@@ -91,7 +99,7 @@ class FormationWorld:
         k: control steps since each formation's reset (B,).
         rngs: each formation's generator (``None`` until it is seeded).
         leader_obs, follower_obs: float32 observations (B, D_L), (B, M, D_F) of the last step or reset.
-        metrics: (B, 8, M + 1) per-agent quantities of the last step (``METRIC_NAMES``).
+        metrics: (B, len(METRICS), M + 1) per-agent quantities of the last step (``formation_env.metrics``).
         visible: (B, M) bool, follower i within the leader's radius.
         reason: (B,) termination code of the last step (``formation_env.termination``; 0 = none).
         reward: (B, M + 1) float64 reward of the last step: minus the stage cost, 0 for a follower out of the team.
@@ -432,17 +440,18 @@ def _observe_one(states, window, chi_hat_FL, cos_max_tilt, collision_distance, r
     _fill_observations(states, window, chi_hat_FL, d_F, beta_F, d_L, beta_L, visible, received, age,
                        include_position, message_start, leader_obs, follower_obs)
     stage_costs(states, u, u_hover, u_scale, v_max, window[0], chi_hat_FL, chi_LF, chi_FL, visible, active, weights,
-                metrics[0], metrics[1], metrics[2], metrics[3], metrics[4])
+                metrics[COST], metrics[FORMATION_ERROR], metrics[VELOCITY_ERROR], metrics[ATTITUDE_ERROR],
+                metrics[SPEED])
     if undefined:
         for i in range(m + 1):
-            metrics[0, i] = crash_penalty
+            metrics[COST, i] = crash_penalty
     for i in range(m + 1):
-        excess = metrics[4, i] - v_max[i]
-        metrics[5, i] = excess if (excess > 0.0 or excess != excess) else 0.0  # np.maximum(excess, 0)
-    metrics[6, 0] = 0.0
+        excess = metrics[SPEED, i] - v_max[i]
+        metrics[SPEED_VIOLATION, i] = excess if (excess > 0.0 or excess != excess) else 0.0  # np.maximum(excess, 0)
+    metrics[MESSAGE_AGE, 0] = 0.0
     for i in range(m):
-        metrics[6, i + 1] = age[i]
-    slot_errors(states, chi_hat_FL, active, metrics[7])
+        metrics[MESSAGE_AGE, i + 1] = age[i]
+    slot_errors(states, chi_hat_FL, active, metrics[SLOT_ERROR])
     if code == 0 and terminate_on_disconnect:
         for i in range(m):
             if active[i + 1] and not visible[i]:  # a failed follower has left the team, it is not lost
@@ -456,7 +465,7 @@ def _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, 
     """Formation b's rewards (minus the stage cost of eqs. 12 / 17; 0 for a follower out of the team), ``terminated`` (a
     termination code) and ``truncated`` (the time limit, unless terminated); returns 1 if its episode ended."""
     for i in range(reward.shape[1]):
-        reward[b, i] = -metrics[b, 0, i] if active[b, i] else 0.0
+        reward[b, i] = -metrics[b, COST, i] if active[b, i] else 0.0
     terminated[b] = reason[b] != 0
     truncated[b] = k[b] >= max_cycles and reason[b] == 0
     return 1 if terminated[b] or truncated[b] else 0

@@ -107,14 +107,28 @@ def test_a_new_info_key_or_metric_fails_the_build(hooks, monkeypatch):
     with pytest.raises(ValueError, match="fake_array"):
         hooks.render("infos", "vector")
     monkeypatch.setattr(hooks, "live_infos", lambda: (parallel, vector))
-    monkeypatch.setattr(formation_env.world, "METRIC_NAMES", formation_env.world.METRIC_NAMES + ("fake_metric",))
+    from formation_env import metrics
+
+    monkeypatch.setattr(metrics, "METRICS", metrics.METRICS + (metrics.Metric("fake_metric", "m", "agent", "fake"),))
     with pytest.raises(ValueError, match="fake_metric"):
         hooks.render("metrics")
 
 
 def test_metrics_table_lists_every_row(hooks):
-    assert first_column(hooks.render("metrics")) == [str(i) for i in range(len(formation_env.world.METRIC_NAMES))]
+    assert first_column(hooks.render("metrics")) == [str(i) for i in range(len(formation_env.metrics.METRICS))]
     assert "`slot_error`" in hooks.render("metrics")
+
+
+def test_docs_read_the_metric_meanings_from_the_declaration(hooks, monkeypatch):
+    from formation_env import metrics
+
+    changed = tuple(metrics.Metric(m.name, m.unit, m.scope, f"meaning of {m.name} from METRICS", m.info, m.privileged)
+                    for m in metrics.METRICS)
+    monkeypatch.setattr(metrics, "METRICS", changed)
+    table = hooks.render("infos", "parallel") + hooks.render("infos", "vector") + hooks.render("metrics")
+    for m in metrics.METRICS:
+        assert f"meaning of {m.name} from METRICS" in table
+    assert not any(m.name in hooks.INFO_MEANINGS for m in metrics.METRICS)
 
 
 def test_termination_table_lists_every_reason(hooks, monkeypatch):

@@ -1,0 +1,67 @@
+"""The world as a schema: one declaration of the metrics (``formation_env.metrics``) from which the kernels' rows and
+the infos of both envs are built; ``parallel_env`` reads the world's rewards and end flags."""
+
+import numpy as np
+import pytest
+
+import formation_env
+from formation_env import metrics
+from formation_env.metrics import INFO_KEYS, INFO_METRICS, METRICS, ROW
+
+
+def test_the_declaration_is_consistent():
+    assert len({m.name for m in METRICS}) == len(METRICS) == metrics.N_METRICS
+    assert [ROW[m.name] for m in METRICS] == list(range(len(METRICS)))
+    assert (metrics.COST, metrics.SLOT_ERROR) == (ROW["cost"], ROW["slot_error"])
+    assert all(m.unit and m.meaning and m.scope in metrics.SCOPES for m in METRICS)
+    assert formation_env.PRIVILEGED_INFOS == tuple(m.name for m in INFO_METRICS if m.privileged)
+    with pytest.raises(ValueError, match="scope"):
+        metrics.Metric("x", "m", "team", "?")
+
+
+def test_parallel_infos_are_the_metric_rows_of_the_world():
+    env = formation_env.parallel_env("paper-5", message_delay=2)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        _, rewards, *_, infos = env.step({a: rng.uniform(-0.1, 0.1, 4).astype(np.float32) for a in env.agents})
+        world = env._world
+        for i, agent in enumerate(env.possible_agents):
+            assert tuple(infos[agent]) == INFO_KEYS
+            for m in INFO_METRICS:
+                assert infos[agent][m.name] == world.metrics[0, ROW[m.name], i], (agent, m.name)
+            assert rewards[agent] == world.reward[0, i] == -world.metrics[0, metrics.COST, i]
+    assert infos["leader"]["message_age"] == 0 and infos["follower_1"]["message_age"] == 2
+
+
+def test_vector_infos_are_the_metric_rows_of_the_world():
+    venv = formation_env.vector_env("paper-5", 3, seed=1)
+    venv.reset()
+    _, _, _, _, infos = venv.step({"leader": np.zeros((3, 4), np.float32),
+                                   "followers": np.zeros((3, 5, 4), np.float32)})
+    world = venv.world
+    for m in INFO_METRICS:
+        np.testing.assert_array_equal(infos[m.name], world.metrics[:, ROW[m.name], 1:])
+        assert (f"leader_{m.name}" in infos) == (m.scope != "follower")
+        if m.scope != "follower":
+            np.testing.assert_array_equal(infos[f"leader_{m.name}"], world.metrics[:, ROW[m.name], 0])
+    assert "cost" not in infos and "leader_message_age" not in infos
+
+
+def test_parallel_env_reads_the_worlds_rewards_and_end_flags():
+    """The end flags and rewards are the world's (``_episode_end``), not a second computation in ``env.py``."""
+    env = formation_env.parallel_env("paper-2")
+    env.reset(seed=0)
+    world = env._world
+    step = world.step
+
+    def step_then_mark(actions):
+        n = step(actions)
+        world.truncated[0] = True  # as if the world's time limit had come
+        world.reward[0] = [1.0, 2.0, 3.0]
+        return n
+
+    world.step = step_then_mark
+    _, rewards, terminations, truncations, _ = env.step({a: np.zeros(4, np.float32) for a in env.agents})
+    assert all(truncations.values()) and not any(terminations.values()) and env.agents == []
+    assert rewards == {"leader": 1.0, "follower_1": 2.0, "follower_2": 3.0}
