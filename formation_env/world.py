@@ -32,6 +32,9 @@ torch imported (``baselines/bench_vector.py``). What this cannot fix: torch's ow
 the steps, spins after each (its wait policy is read at ``import torch``); there ``OMP_WAIT_POLICY=PASSIVE`` in the
 environment before Python starts (or ``torch.set_num_threads(1)``) is the user's lever (docs/vector-env.md, "Threads").
 
+The world's arrays are declared once, ``WORLD_ARRAYS`` (name, shape, dtype, role, meaning): the arena the kernels
+read (``ARENA_FIELDS``) and the output arrays are built from it, and every array is checked against it.
+
 Per-agent metrics of the last step, ``metrics`` (B, len(METRICS), M + 1): the rows that ``formation_env.metrics``
 declares (``METRICS``: name, unit, scope, meaning), in its order; the kernels write them at its row constants.
 """
@@ -40,6 +43,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -64,20 +68,88 @@ from formation_env.metrics import (
 )
 from formation_env.observations import ObservationBuilder, _fill_observations
 from formation_env.paths import PATHS
-from formation_env.rewards import input_scale, slot_errors, stage_costs
+from formation_env.rewards import CostWeights, input_scale, slot_errors, stage_costs
 from formation_env.scenarios import DisplacedStart, ReferenceTable, Scenario
 from formation_env.sensing import _measure_rows, draw_noise, relative_geometry
 from formation_env.termination import DISCONNECTED_CODE, STATE_BOUNDS, TERMINATION_REASONS, UNDEFINED_COST, _check
 
 UNDEFINED_COST_CODES = np.array([TERMINATION_REASONS.index(r) for r in UNDEFINED_COST], dtype=np.int64)
 PARALLEL_MIN_FORMATIONS = 32  # below this, the serial kernel is faster than waking numba's threads
-ARENA_FIELDS = ("_limit_rows", "_param_rows", "history", "_applied", "_gain_rows", "_force_rows", "_true_u", "states",
-                "_chi_hat_FL", "received", "age", "_u", "u_hover", "_u_scale", "_v_max", "_weights", "_bounds")
+
+
+@dataclass(frozen=True)
+class WorldArray:
+    """One array of ``FormationWorld``, declared in ``WORLD_ARRAYS``.
+
+    Attributes:
+        name: the world's attribute.
+        shape: its axes, ints or symbols: ``B`` formations, ``M`` followers, ``A`` = M + 1 agents (column 0 the
+            leader), ``BA`` = B (M + 1) agent rows, ``H`` = d + 1 slots of the broadcast's delay line, ``D_L`` /
+            ``D_F`` the leader's / a follower's observation size.
+        dtype: its numpy dtype.
+        role: ``"arena"``: a float64 array the kernels read, held in the arena (``ARENA_FIELDS``); ``"state"``:
+            per-formation state kept beside the arena; ``"output"``: written by every step and reset (new arrays
+            each time unless ``reuse_outputs``).
+        meaning: what it holds.
+    """
+
+    name: str
+    shape: tuple
+    dtype: type
+    role: str
+    meaning: str
+
+
+_F64, _I64, _BOOL = np.float64, np.int64, np.bool_
+WORLD_ARRAYS = (
+    WorldArray("_limit_rows", ("BA", act.LIMIT_DIM), _F64, "arena",
+               "each agent's packed input limits [hover_thrust, thrust_max, a_l / 4, tau_z_max] (eq. 4)"),
+    WorldArray("_param_rows", ("BA", dynamics.PARAM_DIM), _F64, "arena",
+               "each agent's packed airframe [mass, Jxx, Jyy, Jzz, gravity] (drawn per episode with `airframe`)"),
+    WorldArray("history", ("B", "H", MESSAGE_DIM), _F64, "arena", "the broadcast's delay line of w_L (eq. 8)"),
+    WorldArray("_applied", ("B", "A", act.ACTION_DIM), _F64, "arena", "the lagged input of the true plant"),
+    WorldArray("_gain_rows", ("BA", act.ACTION_DIM), _F64, "arena", "the true plant's input gains of this step"),
+    WorldArray("_force_rows", ("BA", 3), _F64, "arena", "the wind force on each agent [N]"),
+    WorldArray("_true_u", ("BA", act.ACTION_DIM), _F64, "arena", "the input the true plant applies (scratch)"),
+    WorldArray("states", ("B", "A", dynamics.STATE_DIM), _F64, "arena", "true states [x, v, q, omega] (eq. 2)"),
+    WorldArray("_chi_hat_FL", ("M", 3), _F64, "arena", "the followers' desired offsets chi_hat_{F_i L} (eq. 7) [m]"),
+    WorldArray("received", ("B", "M", MESSAGE_DIM), _F64, "arena", "each follower's held broadcast w_L (eq. 8)"),
+    WorldArray("age", ("B", "M"), _F64, "arena", "the age of each follower's held broadcast [steps]"),
+    WorldArray("_u", ("B", "A", act.ACTION_DIM), _F64, "arena", "the commanded inputs U of eq. 4 of the last step"),
+    WorldArray("u_hover", ("A", act.ACTION_DIM), _F64, "arena", "each agent's hover input"),
+    WorldArray("_u_scale", ("A", act.ACTION_DIM), _F64, "arena", "each agent's input scale of the stage cost"),
+    WorldArray("_v_max", ("A",), _F64, "arena", "each agent's speed limit v_max of eq. 3 [m/s]"),
+    WorldArray("_weights", (len(CostWeights().packed()),), _F64, "arena", "the packed cost weights"),
+    WorldArray("_bounds", (dynamics.STATE_DIM,), _F64, "arena", "`termination.STATE_BOUNDS`"),
+    WorldArray("k", ("B",), _I64, "state", "control steps since each formation's reset"),
+    WorldArray("head", ("B",), _I64, "state", "the delay line's write slot"),
+    WorldArray("active", ("B", "A"), _BOOL, "state", "the agent is in the team (False: failed)"),
+    WorldArray("failed_now", ("B", "A"), _BOOL, "state", "the agent failed in the last step"),
+    WorldArray("_gains", ("B", "A", act.ACTION_DIM), _F64, "state", "the episode's input gains (`airframe`)"),
+    WorldArray("_gusts", ("B", "A", 3), _F64, "state", "each agent's wind gust [N]"),
+    WorldArray("leader_obs", ("B", "D_L"), np.float32, "output", "the leader's observation"),
+    WorldArray("follower_obs", ("B", "M", "D_F"), np.float32, "output", "the followers' observations"),
+    WorldArray("metrics", ("B", N_METRICS, "A"), _F64, "output", "per-agent metrics (`formation_env.metrics`)"),
+    WorldArray("visible", ("B", "M"), _BOOL, "output", "follower i is within the leader's radius (eq. 5)"),
+    WorldArray("reason", ("B",), _I64, "output", "termination code of the last step (0: none)"),
+    WorldArray("reward", ("B", "A"), _F64, "output", "minus the stage cost; 0 for a follower out of the team"),
+    WorldArray("terminated", ("B",), _BOOL, "output", "`reason != 0`"),
+    WorldArray("truncated", ("B",), _BOOL, "output", "the time limit, unless terminated"),
+)
+"""The world's arrays (name, shape, dtype, role, meaning): the arena, its layout and the output arrays are built from
+it, and every declared array is checked against it when the world is made."""
+ARENA_FIELDS = tuple(a.name for a in WORLD_ARRAYS if a.role == "arena")
 """The world's float64 arrays that the kernels read, held as views of one buffer (``FormationWorld._arena``) and
 passed to the kernels as that buffer and its layout: numba unboxes each array argument of a call (about 0.1 us
 each), which at a few formations was a third of the compiled call."""
+OUTPUT_ARRAYS = tuple(a for a in WORLD_ARRAYS if a.role == "output")
+_ARENA_INDEX = {name: i for i, name in enumerate(ARENA_FIELDS)}
 (_LIMIT, _PARAM, _HISTORY, _APPLIED, _GAIN, _FORCE, _TRUE_U, _STATES, _CHI_HAT, _RECEIVED, _AGE, _U, _U_HOVER,
- _U_SCALE, _V_MAX, _WEIGHTS, _BOUNDS) = range(len(ARENA_FIELDS))
+ _U_SCALE, _V_MAX, _WEIGHTS, _BOUNDS) = (
+    _ARENA_INDEX[name] for name in ("_limit_rows", "_param_rows", "history", "_applied", "_gain_rows", "_force_rows",
+                                    "_true_u", "states", "_chi_hat_FL", "received", "age", "_u", "u_hover",
+                                    "_u_scale", "_v_max", "_weights", "_bounds"))
+"""Each arena array's index in the layout (numba reads them as compile-time constants)."""
 
 
 class FormationWorld:
@@ -161,6 +233,7 @@ class FormationWorld:
     def _pack_arena(self) -> None:
         """Move the arrays of ``ARENA_FIELDS`` into one float64 buffer (the attributes become views of it, so every
         in-place write reaches the kernels); ``_layout`` holds each one's offset and shape (up to 3 axes)."""
+        self._check_arrays("arena", "state")
         arrays = [np.asarray(getattr(self, name), dtype=np.float64) for name in ARENA_FIELDS]
         self._arena = np.empty(sum(a.size for a in arrays))
         self._layout = np.zeros((len(arrays), 4), dtype=np.int64)
@@ -228,15 +301,24 @@ class FormationWorld:
 
     def _allocate_outputs(self, alloc=np.zeros) -> None:
         """New output arrays (``alloc``: ``np.empty`` where the next kernel writes every entry)."""
+        for array in OUTPUT_ARRAYS:  # WORLD_ARRAYS
+            setattr(self, array.name, alloc(self.shape_of(array), dtype=array.dtype))
+
+    def shape_of(self, array: WorldArray) -> tuple[int, ...]:
+        """The shape of a declared array (``WORLD_ARRAYS``) in this world."""
         b, m = self.n_formations, self.n_followers
-        self.leader_obs = alloc((b, self.builder.leader.size), dtype=np.float32)
-        self.follower_obs = alloc((b, m, self.builder.follower.size), dtype=np.float32)
-        self.metrics = alloc((b, N_METRICS, m + 1))
-        self.visible = alloc((b, m), dtype=np.bool_)
-        self.reason = alloc(b, dtype=np.int64)
-        self.reward = alloc((b, m + 1))
-        self.terminated = alloc(b, dtype=np.bool_)
-        self.truncated = alloc(b, dtype=np.bool_)
+        dims = {"B": b, "M": m, "A": m + 1, "BA": b * (m + 1), "H": self.config.comm.delay_steps + 1,
+                "D_L": self.builder.leader.size, "D_F": self.builder.follower.size}
+        return tuple(dims[axis] if isinstance(axis, str) else axis for axis in array.shape)
+
+    def _check_arrays(self, *roles: str) -> None:
+        """Every declared array of ``roles`` is the world's attribute of its declared shape and dtype."""
+        for array in WORLD_ARRAYS:
+            if array.role in roles:
+                value = getattr(self, array.name)
+                if value.shape != self.shape_of(array) or value.dtype != array.dtype:
+                    raise AssertionError(f"FormationWorld.{array.name} is {value.dtype} {value.shape}, declared "
+                                         f"{np.dtype(array.dtype)} {self.shape_of(array)} (WORLD_ARRAYS)")
 
     # ------------------------------------------------------------------ seeding and reset
 
@@ -506,6 +588,34 @@ def _reference_rows(table, b):  # pragma: no cover - compiled
     return table[b] if table.shape[0] > 1 else table[0]
 
 
+@numba.njit(cache=True, inline="always")
+def _scratch(m):  # pragma: no cover - compiled
+    """``_observe_one``'s scratch arrays for M followers (one set per chunk of formations)."""
+    return (np.empty((m, 3)), np.empty((m, 3)), np.empty(m), np.empty(m), np.empty((m, 3)), np.empty(m),
+            np.empty((m, 3)))
+
+
+@numba.njit(cache=True)  # a compiled call: inlined (inline="always") the parallel build lost writes of reason
+def _observe_formation(b, views, k, table, table_start, horizon, task, range_noise, bearing_noise, outputs,
+                       scratch):  # pragma: no cover - compiled
+    """``_observe_one`` of formation b, the one call both kernels make: ``views`` are ``_observed_views``,
+    ``task`` the scalars (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty,
+    include_position, message_start, terminate_on_disconnect, ground), ``outputs`` (leader_obs, follower_obs,
+    metrics, visible, reason, active), ``scratch`` ``_scratch(M)``; writes ``reason[b]``."""
+    states, chi_hat_FL, bounds, received, age, u, u_hover, u_scale, v_max, weights = views
+    (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position, message_start,
+     terminate_on_disconnect, ground) = task
+    leader_obs, follower_obs, metrics, visible, reason, active = outputs
+    chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F = scratch
+    rows_b = _reference_rows(table, b)
+    window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
+    reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds,
+                             undefined_codes, crash_penalty, range_noise[b], bearing_noise[b], received[b], age[b],
+                             include_position, message_start, terminate_on_disconnect, u[b], u_hover, u_scale, v_max,
+                             weights, leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground,
+                             chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F)
+
+
 def _compile(kernel_source, parallel: bool):
     """``numba.njit(cache=True, parallel=parallel)`` of a kernel built by ``kernel_source(parallel)``. The flag is a
     closure variable of the kernel, so that the serial and the parallel build get distinct on-disk cache entries
@@ -519,23 +629,18 @@ def _observe_source(parallel: bool):
                       include_position, message_start, terminate_on_disconnect, leader_obs, follower_obs, metrics,
                       visible, reason, active, ground):  # pragma: no cover
         """``_observe_one`` for the formations ``rows``, in ``n_chunks`` chunks (one scratch set per chunk)."""
-        states, chi_hat_FL, bounds, received, age, u, u_hover, u_scale, v_max, weights = _observed_views(arena, layout)
-        m = states.shape[1] - 1
+        m = visible.shape[1]
         n = rows.shape[0]
         assert parallel in (True, False)  # the closure variable that tells the cache entries apart
         for c in numba.prange(n_chunks):
-            chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
-            d_L, beta_L, d_F, beta_F = np.empty(m), np.empty((m, 3)), np.empty(m), np.empty((m, 3))
+            views = _observed_views(arena, layout)
+            task = (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position,
+                    message_start, terminate_on_disconnect, ground)
+            outputs = (leader_obs, follower_obs, metrics, visible, reason, active)
+            scratch = _scratch(m)
             for ii in range(c * n // n_chunks, (c + 1) * n // n_chunks):
-                b = rows[ii]
-                rows_b = _reference_rows(table, b)
-                window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
-                reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius,
-                                         bounds, undefined_codes, crash_penalty, range_noise[b], bearing_noise[b],
-                                         received[b], age[b], include_position, message_start,
-                                         terminate_on_disconnect, u[b], u_hover, u_scale, v_max, weights,
-                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground,
-                                         chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F)
+                _observe_formation(rows[ii], views, k, table, table_start, horizon, task, range_noise, bearing_noise,
+                                   outputs, scratch)
 
     return _observe_rows
 
@@ -557,7 +662,8 @@ def _step_source(parallel: bool, plant: bool):
         history, applied = _view3(arena, layout, _HISTORY), _view3(arena, layout, _APPLIED)
         gain_rows, force_rows = _view2(arena, layout, _GAIN), _view2(arena, layout, _FORCE)
         true_u = _view2(arena, layout, _TRUE_U)
-        states, chi_hat_FL, bounds, received, age, u, u_hover, u_scale, v_max, weights = _observed_views(arena, layout)
+        states, received = _view3(arena, layout, _STATES), _view3(arena, layout, _RECEIVED)
+        age, u = _view2(arena, layout, _AGE), _view3(arena, layout, _U)
         n_formations, n_agents = states.shape[0], states.shape[1]
         m = n_agents - 1
         flat_states = states.reshape(n_formations * n_agents, dynamics.STATE_DIM)
@@ -581,8 +687,11 @@ def _step_source(parallel: bool, plant: bool):
             else:
                 dynamics._step_batch(chunk_states, flat_u[r0:r1], param_rows[r0:r1], dt, substeps, chunk_states)
             message = np.empty(MESSAGE_DIM)
-            chi_LF, chi_FL, dist = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
-            d_L, beta_L, d_F, beta_F = np.empty(m), np.empty((m, 3)), np.empty(m), np.empty((m, 3))
+            views = _observed_views(arena, layout)
+            task = (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position,
+                    message_start, terminate_on_disconnect, ground)
+            outputs = (leader_obs, follower_obs, metrics, visible, reason, active)
+            scratch = _scratch(m)
             for b in range(lo, hi):
                 k[b] += 1
                 for j in range(dynamics.STATE_DIM):
@@ -591,13 +700,8 @@ def _step_source(parallel: bool, plant: bool):
                 for j in range(3):
                     message[dynamics.STATE_DIM + j] = rows_b[k[b] - table_start, j]
                 transmit_row(message, history[b], head[b : b + 1], received[b], age[b], got[b], delay)
-                window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
-                reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius,
-                                         bounds, undefined_codes, crash_penalty, range_noise[b], bearing_noise[b],
-                                         received[b], age[b], include_position, message_start,
-                                         terminate_on_disconnect, u[b], u_hover, u_scale, v_max, weights,
-                                         leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground,
-                                         chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F)
+                _observe_formation(b, views, k, table, table_start, horizon, task, range_noise, bearing_noise,
+                                   outputs, scratch)
                 n_ended += _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, truncated)
         return n_ended
 

@@ -65,3 +65,44 @@ def test_parallel_env_reads_the_worlds_rewards_and_end_flags():
     _, rewards, terminations, truncations, _ = env.step({a: np.zeros(4, np.float32) for a in env.agents})
     assert all(truncations.values()) and not any(terminations.values()) and env.agents == []
     assert rewards == {"leader": 1.0, "follower_1": 2.0, "follower_2": 3.0}
+
+
+@pytest.mark.parametrize("options", [{}, dict(message_delay=3, include_position=True, wind_force=(0.1, 0, 0))])
+def test_every_declared_world_array_has_its_declared_shape_and_dtype(options):
+    from formation_env.world import ARENA_FIELDS, WORLD_ARRAYS, FormationWorld
+
+    world = FormationWorld(formation_env.make_scenario("paper-5"), 3, formation_env.EnvConfig(**options), 20)
+    world.reset_formations(np.arange(3))
+    world.step(np.zeros((3, 6, 4)))
+    names = [a.name for a in WORLD_ARRAYS]
+    assert len(set(names)) == len(names)
+    assert ARENA_FIELDS == tuple(a.name for a in WORLD_ARRAYS if a.role == "arena")
+    for array in WORLD_ARRAYS:
+        value = getattr(world, array.name)
+        assert value.shape == world.shape_of(array) and value.dtype == array.dtype, array.name
+        assert array.meaning and array.role in ("arena", "state", "output")
+        if array.role == "arena":  # a view of the one buffer the kernels read
+            assert np.shares_memory(value, world._arena), array.name
+    assert world.history.shape == (3, options.get("message_delay", 0) + 1, 16)
+
+
+def test_a_world_array_off_its_declaration_is_refused(monkeypatch):
+    from formation_env import world as world_module
+
+    bad = tuple(world_module.WorldArray(a.name, ("B", "A", 12), a.dtype, a.role, a.meaning) if a.name == "states"
+                else a for a in world_module.WORLD_ARRAYS)
+    monkeypatch.setattr(world_module, "WORLD_ARRAYS", bad)
+    with pytest.raises(AssertionError, match="states"):
+        world_module.FormationWorld(formation_env.make_scenario("paper-2"), 2, formation_env.EnvConfig(), 20)
+
+
+def test_the_observation_of_a_formation_is_one_call_in_the_source():
+    """Both kernels (reset and step) observe through ``_observe_formation``: ``_observe_one(`` is called once."""
+    import inspect
+
+    from formation_env import world
+
+    source = inspect.getsource(world)
+    assert source.count("_observe_one(states[b]") == 1
+    assert inspect.getsource(world._observe_source).count("_observe_formation(") == 1
+    assert inspect.getsource(world._step_source).count("_observe_formation(") == 1
