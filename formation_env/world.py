@@ -595,25 +595,26 @@ def _scratch(m):  # pragma: no cover - compiled
             np.empty((m, 3)))
 
 
-@numba.njit(cache=True)  # a compiled call: inlined (inline="always") the parallel build lost writes of reason
+@numba.njit(cache=True, inline="always")
 def _observe_formation(b, views, k, table, table_start, horizon, task, range_noise, bearing_noise, outputs,
                        scratch):  # pragma: no cover - compiled
     """``_observe_one`` of formation b, the one call both kernels make: ``views`` are ``_observed_views``,
     ``task`` the scalars (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty,
     include_position, message_start, terminate_on_disconnect, ground), ``outputs`` (leader_obs, follower_obs,
-    metrics, visible, reason, active), ``scratch`` ``_scratch(M)``; writes ``reason[b]``."""
+    metrics, visible, active), ``scratch`` ``_scratch(M)``; returns the termination code. (The caller writes
+    ``reason[b]``: written here, inlined into the ``prange`` loop, the parallel build lost some of those writes.)"""
     states, chi_hat_FL, bounds, received, age, u, u_hover, u_scale, v_max, weights = views
     (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position, message_start,
      terminate_on_disconnect, ground) = task
-    leader_obs, follower_obs, metrics, visible, reason, active = outputs
+    leader_obs, follower_obs, metrics, visible, active = outputs
     chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F = scratch
     rows_b = _reference_rows(table, b)
     window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
-    reason[b] = _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds,
-                             undefined_codes, crash_penalty, range_noise[b], bearing_noise[b], received[b], age[b],
-                             include_position, message_start, terminate_on_disconnect, u[b], u_hover, u_scale, v_max,
-                             weights, leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground,
-                             chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F)
+    return _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds,
+                        undefined_codes, crash_penalty, range_noise[b], bearing_noise[b], received[b], age[b],
+                        include_position, message_start, terminate_on_disconnect, u[b], u_hover, u_scale, v_max,
+                        weights, leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground, chi_LF,
+                        chi_FL, dist, d_L, beta_L, d_F, beta_F)
 
 
 def _compile(kernel_source, parallel: bool):
@@ -636,11 +637,12 @@ def _observe_source(parallel: bool):
             views = _observed_views(arena, layout)
             task = (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position,
                     message_start, terminate_on_disconnect, ground)
-            outputs = (leader_obs, follower_obs, metrics, visible, reason, active)
+            outputs = (leader_obs, follower_obs, metrics, visible, active)
             scratch = _scratch(m)
             for ii in range(c * n // n_chunks, (c + 1) * n // n_chunks):
-                _observe_formation(rows[ii], views, k, table, table_start, horizon, task, range_noise, bearing_noise,
-                                   outputs, scratch)
+                b = rows[ii]
+                reason[b] = _observe_formation(b, views, k, table, table_start, horizon, task, range_noise,
+                                               bearing_noise, outputs, scratch)
 
     return _observe_rows
 
@@ -690,7 +692,7 @@ def _step_source(parallel: bool, plant: bool):
             views = _observed_views(arena, layout)
             task = (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position,
                     message_start, terminate_on_disconnect, ground)
-            outputs = (leader_obs, follower_obs, metrics, visible, reason, active)
+            outputs = (leader_obs, follower_obs, metrics, visible, active)
             scratch = _scratch(m)
             for b in range(lo, hi):
                 k[b] += 1
@@ -700,8 +702,8 @@ def _step_source(parallel: bool, plant: bool):
                 for j in range(3):
                     message[dynamics.STATE_DIM + j] = rows_b[k[b] - table_start, j]
                 transmit_row(message, history[b], head[b : b + 1], received[b], age[b], got[b], delay)
-                _observe_formation(b, views, k, table, table_start, horizon, task, range_noise, bearing_noise,
-                                   outputs, scratch)
+                reason[b] = _observe_formation(b, views, k, table, table_start, horizon, task, range_noise,
+                                               bearing_noise, outputs, scratch)
                 n_ended += _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, truncated)
         return n_ended
 
