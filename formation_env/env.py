@@ -60,7 +60,7 @@ from pettingzoo import ParallelEnv
 from formation_env import actions as act
 from formation_env import dynamics
 from formation_env.config import EnvConfig
-from formation_env.metrics import INFO_METRIC_NAMES, INFO_METRIC_ROWS, PRIVILEGED_INFOS  # noqa: F401 (re-exported)
+from formation_env.metrics import PRIVILEGED_INFOS, agent_info  # noqa: F401 (PRIVILEGED_INFOS: re-exported)
 from formation_env.observations import ObservationLayout
 from formation_env.scenarios import Scenario, make_scenario
 from formation_env.termination import FAILED_CODE, STATE_BOUNDS, TERMINATION_CODES, start_problem
@@ -236,13 +236,9 @@ class FormationParallelEnv(ParallelEnv):
         rewards = dict(zip(agents, w.reward[0].tolist()))  # the world's (the last step's; unused after a reset)
         visible = w.visible[0]
         connected = [bool((visible | ~w.active[0, 1:]).all()), *visible.tolist()]  # the leader: the whole team
-        # the metric infos (formation_env.metrics), one column per agent, then the others (metrics.INFO_KEYS)
-        columns = w.metrics[0, INFO_METRIC_ROWS, :].T.tolist()
-        infos = {
-            a: {**dict(zip(INFO_METRIC_NAMES, values)), "connected": c, "action_clipped": cl,
-                "termination_reason": reason}
-            for a, values, c, cl in zip(agents, columns, connected, clipped.tolist())
-        }
+        # the metric infos (formation_env.metrics), then the others (metrics.INFO_KEYS)
+        infos = {a: agent_info(column, c, cl, reason)
+                 for a, column, c, cl in zip(agents, w.metrics[0].T.tolist(), connected, clipped.tolist())}
         if live is not None and len(live) < len(agents):
             observations, rewards, infos = ({a: d[a] for a in live} for d in (observations, rewards, infos))
         return observations, rewards, infos

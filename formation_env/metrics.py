@@ -95,6 +95,24 @@ PRIVILEGED_INFOS = tuple(m.name for m in INFO_METRICS if m.privileged)
 only the leader observes): for evaluation and logging only, never as a policy's input."""
 
 
+def _agent_info_function():
+    """``agent_info``, generated from the declaration as one dict display (a dict built with ``zip`` made
+    ``parallel_env.step`` 25% slower at paper-5; the display costs what the hand-written one did)."""
+    items = [f"{name!r}: column[{ROW[name]}]" for name in INFO_METRIC_NAMES]
+    items += [f"{key!r}: {key}" for key in OTHER_INFO_KEYS]
+    source = (f"def agent_info(column, {', '.join(OTHER_INFO_KEYS)}):\n"
+              f"    return {{{', '.join(items)}}}\n")
+    namespace: dict = {}
+    exec(compile(source, "<formation_env.metrics.agent_info>", "exec"), namespace)
+    function = namespace["agent_info"]
+    function.__doc__ = ("One agent's info dict of ``parallel_env`` (keys ``INFO_KEYS``, in order) from its ``column`` "
+                        "of ``metrics`` (every row, a sequence) and the other infos (``OTHER_INFO_KEYS``).")
+    return function
+
+
+agent_info = _agent_info_function()
+
+
 def vector_metric_infos(metrics):
     """The metric infos of ``vector_env`` as views of ``metrics`` (E, len(METRICS), M + 1): ``name`` (E, M) of the
     followers, ``leader_<name>`` (E,) of the leader where its column means something (``Metric.leader_info``)."""
