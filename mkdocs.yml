@@ -81,6 +81,8 @@ nav:
       - Benchmarks: benchmarks.md
       - "Suite run (raw output)": suite/suite.md
       - "Suite run, motor-lag (raw output)": suite/motor-lag/suite.md
+      - "Nominal seed set, evaluate (raw output)": seeds/nominal-evaluate/table.md
+      - "Nominal seed set, suite (raw output)": seeds/nominal-suite/suite.md
       - "formation-env paper (raw output)": figures/results.md
   - Reference:
       - Project layout: layout.md

@@ -73,3 +73,27 @@ def test_the_cli_passes_the_other_options_on_and_rejects_seed_with_seeds(tmp_pat
     monkeypatch.setattr(ts, "train_seeds", lambda seeds, out, args, workers, log: {0: 0, 1: 4})
     failed = CliRunner().invoke(train_command, ["--seeds", "0,1", "--out", str(tmp_path)])
     assert failed.exit_code == 1 and "seed(s) [1] failed" in failed.output
+
+
+def test_the_shipped_nominal_seed_set_is_one_recipe_over_distinct_seeds():
+    """baselines/ppo/shipped/seeds/nominal: the seed-set controller names every run, each a policy of the same
+    training settings but its seed, and the seeds are distinct."""
+    pytest.importorskip("stable_baselines3")
+    from pathlib import Path
+
+    import baselines
+    from baselines.ppo.policy import read_meta, resolve_path
+    from baselines.seeds import expand_seed_set
+
+    folder = Path(baselines.__file__).parent / "ppo" / "shipped" / "seeds" / "nominal"
+    runs = expand_seed_set(str(folder))
+    assert [label for _, label in runs] == ["0", "1", "2"]
+    configs = [dict(read_meta(resolve_path(path))["train_config"]) for path, _ in runs]
+    assert [c.pop("seed") for c in configs] == [0, 1, 2]
+    # seed 0 was saved by an older version: no env options written as None (not {}), and the settings added since
+    # (e.g. init_from) absent, which reads as their default None
+    for c in configs:
+        c["env_options"] = c.get("env_options") or {}
+    keys = set().union(*configs)
+    assert [{k: (configs[0].get(k), c.get(k)) for k in keys if c.get(k) != configs[0].get(k)} for c in configs[1:]
+            ] == [{}, {}]
