@@ -87,13 +87,14 @@ def test_the_shipped_nominal_seed_set_is_one_recipe_over_distinct_seeds():
 
     folder = Path(baselines.__file__).parent / "ppo" / "shipped" / "seeds" / "nominal"
     runs = expand_seed_set(str(folder))
-    assert [label for _, label in runs] == ["0", "1", "2"]
+    labels = [label for _, label in runs]
+    assert len(runs) >= 3 and labels == [str(s) for s in range(len(runs))]
     configs = [dict(read_meta(resolve_path(path))["train_config"]) for path, _ in runs]
-    assert [c.pop("seed") for c in configs] == [0, 1, 2]
+    assert [c.pop("seed") for c in configs] == list(range(len(runs)))
     # seed 0 was saved by an older version: no env options written as None (not {}), and the settings added since
     # (e.g. init_from) absent, which reads as their default None
     for c in configs:
         c["env_options"] = c.get("env_options") or {}
     keys = set().union(*configs)
     assert [{k: (configs[0].get(k), c.get(k)) for k in keys if c.get(k) != configs[0].get(k)} for c in configs[1:]
-            ] == [{}, {}]
+            ] == [{}] * (len(runs) - 1)
