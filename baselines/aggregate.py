@@ -12,13 +12,15 @@ followers are after 20-40 s of the paper's path (the leader flies 1-2 m away at 
 (20 s) to 2.0 m (40 s) off their slots), so 0 means "no better than doing nothing". The scale is logarithmic
 because the errors span three decades (0.3 cm to 2 m): on a linear scale 6 cm and 0.5 cm would both score about 1.
 
-Across conditions (strata: conditions, and training seeds of a seed-set controller), per controller and leader:
+Across conditions (strata: conditions), per controller and leader:
 
-* **IQM**: the interquartile mean of the pooled episode scores (``scipy.stats.trim_mean(scores, 0.25)``), with the
-  stratified bootstrap interval (``baselines.intervals``);
+* **IQM** (and the mean): the interquartile mean of the pooled episode scores (``scipy.stats.trim_mean(scores,
+  0.25)``), with the bootstrap interval stratified by condition (``baselines.intervals``); for a seed set the
+  training seeds are resampled first, one draw for every condition, then the episodes (``_seed_set_bootstrap``);
 * **probability of improvement** P(A > B): per condition the probability that an episode of A scores above one of
   B (ties count half: the Mann-Whitney U statistic over n_A n_B, ``scipy.stats.mannwhitneyu``), averaged over the
-  conditions, with a stratified bootstrap interval (A's and B's episodes resampled within each condition);
+  conditions, with a stratified bootstrap interval (A's and B's episodes resampled within each condition; for a
+  seed set that interval is conditional on its seeds: the seeds are not resampled here);
 * **performance profile**: the share of episodes whose score exceeds tau, for tau in [0, 1.5], with a
   pointwise bootstrap band (``plot_profiles``).
 """
@@ -26,7 +28,7 @@ Across conditions (strata: conditions, and training seeds of a seed-set controll
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +80,31 @@ def _strata(by_condition: dict[str, list[EpisodeMetrics]]) -> list[list[float]]:
     return strata
 
 
+def _seed_set_bootstrap(by_condition: dict[str, list[EpisodeMetrics]], statistic: Callable[[np.ndarray], float],
+                        settings: IntervalSettings) -> tuple[float, float, float]:
+    """The aggregate of a seed set (several training seeds): every resample draws the training seeds with
+    replacement, the same draw in every condition (one training run is one policy under all of them), then each
+    drawn seed's episodes within each condition (the two-level bootstrap of ``baselines.intervals``, stratified by
+    condition). One seed: ``stratified_bootstrap`` over the conditions' episodes."""
+    seeds = sorted({m.train_seed for items in by_condition.values() for m in items})
+    if len(seeds) < 2:
+        return stratified_bootstrap(_strata(by_condition), statistic, settings)
+    scores = [{seed: np.array([normalised_score(m) for m in items if m.train_seed == seed]) for seed in seeds}
+              for items in by_condition.values()]
+    pooled = np.concatenate([a for per_seed in scores for a in per_seed.values()])
+    estimate = float(statistic(pooled))
+    rng = np.random.default_rng(settings.seed)
+    values = np.empty(settings.n_resamples)
+    for b in range(settings.n_resamples):
+        drawn = [seeds[i] for i in rng.integers(len(seeds), size=len(seeds))]
+        parts = [per_seed[seed][rng.integers(per_seed[seed].size, size=per_seed[seed].size)]
+                 for per_seed in scores for seed in drawn if per_seed[seed].size]
+        values[b] = statistic(np.concatenate(parts))
+    tail = 100.0 * (1.0 - settings.level) / 2.0
+    lo, hi = (float(v) for v in np.percentile(values, [tail, 100.0 - tail]))
+    return estimate, min(lo, estimate), max(hi, estimate)
+
+
 def probability_of_improvement(a: dict[str, list[EpisodeMetrics]], b: dict[str, list[EpisodeMetrics]],
                                settings: IntervalSettings = DEFAULT_INTERVALS) -> tuple[float, float, float]:
     """P(A > B) over the conditions both flew (module docstring), ``(estimate, lo, hi)``."""
@@ -118,8 +145,8 @@ def aggregate_rows(metrics: dict[tuple[str, str, str], list[EpisodeMetrics]],
     rows = []
     for (controller, leader), by_condition in groups.items():
         strata = _strata(by_condition)
-        est, lo, hi = stratified_bootstrap(strata, iqm, settings)
-        mean, mean_lo, mean_hi = stratified_bootstrap(strata, np.mean, settings)
+        est, lo, hi = _seed_set_bootstrap(by_condition, iqm, settings)
+        mean, mean_lo, mean_hi = _seed_set_bootstrap(by_condition, np.mean, settings)
         row: dict[str, Any] = {"controller": controller, "leader": leader, "conditions": len(by_condition),
                                "episodes": sum(len(s) for s in strata), "iqm_score": est, "iqm_score_lo": lo,
                                "iqm_score_hi": hi, "mean_score": mean, "mean_score_lo": mean_lo,

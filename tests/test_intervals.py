@@ -117,3 +117,23 @@ def test_a_seed_set_interval_covers_the_variation_between_training_seeds():
     assert r_est == 0.5 and r_lo == 0.0 and r_hi == 1.0
     # all 40 reached: not a zero-width interval, at least Wilson's of the pooled episodes
     assert iv.rate_interval([[True] * 20, [True] * 20])[1:] == pytest.approx(iv.wilson(40, 40)[1:])
+
+
+def test_the_aggregate_of_a_seed_set_resamples_its_training_seeds():
+    """A seed set whose seed "0" scores about 1 and seed "1" about 0.3 in both conditions: its IQM interval spans
+    the two seeds (the seeds are resampled, one draw for both conditions), not only the episodes around the pooled
+    IQM; a single-seed controller keeps the stratified bootstrap over episodes."""
+    import dataclasses
+
+    rng = np.random.default_rng(5)
+
+    def episodes(error_m: float, seed: str) -> list[EpisodeMetrics]:
+        return [dataclasses.replace(_metric(error_m * (1 + 0.02 * rng.standard_normal())), train_seed=seed)
+                for _ in range(10)]
+
+    metrics = {(c, "set", "pd"): episodes(0.005, "0") + episodes(0.2, "1") for c in ("c1", "c2")}
+    row = ag.aggregate_rows(metrics)[0]
+    assert row["iqm_score_lo"] < 0.35 and row["iqm_score_hi"] > 0.95  # from "both draws seed 1" to "both seed 0"
+    one = {(c, "one", "pd"): episodes(0.005, "") + episodes(0.2, "") for c in ("c1", "c2")}
+    single = ag.aggregate_rows(one)[0]  # the same scores as one policy's episodes: resampled as episodes only
+    assert single["iqm_score_hi"] - single["iqm_score_lo"] < row["iqm_score_hi"] - row["iqm_score_lo"] - 0.2
