@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from baselines.evaluate import EpisodeMetrics
-from baselines.intervals import DEFAULT_INTERVALS, IntervalSettings, stratified_bootstrap
+from baselines.intervals import DEFAULT_INTERVALS, IntervalSettings, percentile_interval, stratified_bootstrap
 
 E_NMPC_CM = 0.5
 """[cm] Score 1: the paper NMPC's nominal final RMS error on paper-2."""
@@ -100,9 +100,7 @@ def _seed_set_bootstrap(by_condition: dict[str, list[EpisodeMetrics]], statistic
         parts = [per_seed[seed][rng.integers(per_seed[seed].size, size=per_seed[seed].size)]
                  for per_seed in scores for seed in drawn if per_seed[seed].size]
         values[b] = statistic(np.concatenate(parts))
-    tail = 100.0 * (1.0 - settings.level) / 2.0
-    lo, hi = (float(v) for v in np.percentile(values, [tail, 100.0 - tail]))
-    return estimate, min(lo, estimate), max(hi, estimate)
+    return percentile_interval(values, estimate, settings.level)
 
 
 def probability_of_improvement(a: dict[str, list[EpisodeMetrics]], b: dict[str, list[EpisodeMetrics]],

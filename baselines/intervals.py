@@ -166,8 +166,14 @@ def two_level_bootstrap(groups: Sequence[Sequence[float]], statistic: Callable[[
         drawn = rng.integers(n_groups, size=n_groups)
         values[b] = statistic(np.concatenate([arrays[g][rng.integers(arrays[g].size, size=arrays[g].size)]
                                               for g in drawn]))
-    tail = 100.0 * (1.0 - settings.level) / 2.0
-    lo, hi = (float(v) for v in np.percentile(values, [tail, 100.0 - tail]))
+    return percentile_interval(values, estimate, settings.level)
+
+
+def percentile_interval(resampled: np.ndarray, estimate: float, level: float) -> Interval:
+    """``(estimate, lo, hi)``: the percentile interval of a bootstrap's resampled statistics, widened to contain the
+    estimate."""
+    tail = 100.0 * (1.0 - level) / 2.0
+    lo, hi = (float(v) for v in np.percentile(resampled, [tail, 100.0 - tail]))
     return estimate, min(lo, estimate), max(hi, estimate)
 
 
