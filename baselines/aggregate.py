@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from baselines.evaluate import EpisodeMetrics
 from baselines.intervals import DEFAULT_INTERVALS, IntervalSettings, percentile_interval, stratified_bootstrap
+from baselines.metrics import EpisodeMetrics
 
 E_NMPC_CM = 0.5
 """[cm] Score 1: the paper NMPC's nominal final RMS error on paper-2."""

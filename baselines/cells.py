@@ -34,7 +34,7 @@ import numpy as np
 
 import formation_env
 from baselines import controllers as registry
-from baselines.evaluate import EpisodeMetrics, episode_metrics
+from baselines.metrics import EpisodeMetrics, episode_metrics
 from baselines.rollout import Trajectory, run_episode
 
 
