@@ -182,28 +182,30 @@ def test_budget_stops_the_ladder_and_is_reported():
     assert free.last_stats["rung"] == "ipopt" and free.last_stats["iterations"] > 2 and "budget" not in free.last_stats
 
 
-def test_the_budget_is_one_control_period_of_cpu_time_by_default(monkeypatch):
-    """Both NMPCs fly with a real-time budget of one control period by default (``SolverOptions.budget``), counted
-    in the process's CPU time: a step whose SQP spent the budget in CPU time (faked here) does not start IPOPT, though
-    almost no wall time passed; IPOPT is given the budget as its own CPU-time limit."""
+def test_the_budget_counts_cpu_time_and_is_off_by_default(monkeypatch):
+    """The real-time budget (``SolverOptions.budget``) is off by default (a closed loop in which it binds depends on
+    the machine's load: see ``ocp.SolverOptions``) and both NMPCs take it; it counts the process's CPU time: a step
+    whose SQP spent the budget in CPU time (faked here) does not start IPOPT, though almost no wall time passed."""
     import types
 
     import baselines.nmpc.rti as rti_module
     import baselines.nmpc.solver as solver_module
 
-    assert SolverOptions().budget == 1.0
+    assert SolverOptions().budget is None
     env = formation_env.parallel_env("paper-2", max_cycles=3)
     obs, _ = env.reset(seed=0)
     for factory in (make_policies, make_offset_free_policies):
-        pols = factory(env)
-        for agent in env.possible_agents:
-            pols[agent](obs[agent])
-            assert pols[agent].last_stats["budget"] == pytest.approx(DELTA)
+        for options, budget in ((None, None), (SolverOptions(budget=1.0), DELTA)):
+            pols = factory(env, options=options)
+            for agent in env.possible_agents:
+                pols[agent](obs[agent])
+                assert pols[agent].last_stats.get("budget") == (None if budget is None else pytest.approx(budget))
 
     params = _params()
     xi = hover_state((0.0, 0.0, 1.0))
     xi[6:10] = [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]  # a step the judge rejects (as above)
-    ctrl = FollowerNmpc(params, [0.0, -1.0, 0.0], options=SolverOptions(solver="rti", max_sqp_iterations=2))
+    ctrl = FollowerNmpc(params, [0.0, -1.0, 0.0], options=SolverOptions(solver="rti", max_sqp_iterations=2,
+                                                                        budget=1.0))
     cpu = iter(np.arange(100) * 0.3 * DELTA)  # every read of the CPU clock: 30 % more of the budget spent
     fake = types.SimpleNamespace(perf_counter=solver_module.time.perf_counter, process_time=lambda: float(next(cpu)))
     monkeypatch.setattr(solver_module, "time", fake)
@@ -226,8 +228,7 @@ def test_nmpc_of_is_registered_as_a_leader():
         action = pols[agent](obs[agent])
         assert action.shape == (4,) and np.isfinite(action).all()
         stats = pols[agent].last_stats
-        assert stats["status"] == "ok" and stats["estimator_status"] == "init"
-        assert stats["budget"] == pytest.approx(DELTA)
+        assert stats["status"] == "ok" and stats["estimator_status"] == "init" and "budget" not in stats
 
 
 # ------------------------------------------------------------------------------------------------ the paper NMPC
@@ -236,13 +237,13 @@ def test_nmpc_of_is_registered_as_a_leader():
 def test_paper_nmpc_closed_loops_are_unchanged(name, options):
     """The paper's NMPC (no estimator, no lag model) flies the closed loops recorded before issue 17 (paper-2, seed
     0, 40 steps, nominal and under a 50 ms motor lag, which escalates to IPOPT). Recorded with the code of commit
-    8103162; identical bit for bit on the machine that recorded them. Nominal: with the default real-time budget,
-    which it never reaches; motor lag: without the budget (it was recorded with the unbounded ladder)."""
+    8103162; identical bit for bit on the machine that recorded them. Nominal also with the real-time budget, which it
+    never reaches."""
+    traj = _flight(make_policies, 40, **options)
     if name == "nominal":
-        traj = _flight(make_policies, 40, **options)
-        assert all(not s["budget_stop"] and not s["over_budget"] for a in traj.agents for s in traj.stats[a])
-    else:
-        traj = _flight(lambda env: make_policies(env, options=SolverOptions(budget=None)), 40, **options)
+        budgeted = _flight(lambda env: make_policies(env, options=SolverOptions(budget=1.0)), 40, **options)
+        assert all(not s["budget_stop"] and not s["over_budget"] for a in budgeted.agents for s in budgeted.stats[a])
+        np.testing.assert_array_equal(budgeted.actions, traj.actions)
     np.testing.assert_allclose(traj.actions.astype(np.float32), np.load(DATA)[name], rtol=0.0, atol=1e-6)
 
 

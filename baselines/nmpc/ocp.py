@@ -86,16 +86,17 @@ class SolverOptions:
             IPOPT is given it as ``max_wall_time``, and a step that still exceeds it is reported (``slow``) and
             replaced by the shifted plan.
         budget: real-time budget of one control step of the fast solver, in control periods of the process's CPU
-            time (default 1.0: one period delta; None: no budget, the unbounded ladder). The SQP stops iterating at
+            time (1.0: one period delta; default None: no budget, the unbounded ladder). The SQP stops iterating at
             it; IPOPT is started only while less than half of it is spent and stops itself after the other half
             (``max_cpu_time``); the step then applies the best plan it has (an SQP plan that improved on the
             shifted one, reported degraded, else the shifted plan). Every step that stopped at the budget or ended
             over it is reported (``last_stats``: ``budget_stop``, ``over_budget``; counts ``budget_stops``,
             ``over_budget_steps``; the suite reports their share per cell). Unlike ``time_limit`` it does not discard
-            a plan that arrives late. A run whose steps hit it depends on the CPU (``solver.py``). The paper's
-            closed loops of ``formation-env paper`` (seed 0) never reach the IPOPT rung, so the budget leaves them
-            bit for bit as without it; the region-of-attraction sweep (``sweep.py``) flies without a budget, to
-            measure the converged ladder.
+            a plan that arrives late. Off by default because a closed loop in which it binds depends on the machine
+            and its load, CPU time included (two vCPUs that share a core slow each other's iterations): with it on,
+            the same NMPC cell flown by 1 and by 2 worker processes beside two trainings gave different episodes.
+            The paper's closed loops of ``formation-env paper`` (seed 0) never reach the IPOPT rung, so the budget
+            leaves them bit for bit as without it.
         ipopt_options: extra IPOPT options (for ``solver="ipopt"`` and the IPOPT rung).
     """
 
@@ -113,7 +114,7 @@ class SolverOptions:
     slack_l2: float = 1e5
     time_limit: float | None = None
     speed_margin: float = 0.005
-    budget: float | None = 1.0
+    budget: float | None = None
     ipopt_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:

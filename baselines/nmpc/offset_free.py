@@ -22,9 +22,8 @@ from baselines.nmpc.policies import SOLVER_ALIASES, make_policies
 
 DEFAULT_BUDGET: float | None = SolverOptions().budget
 """The real-time budget of ``nmpc-of``'s fast solver per control step, in control periods of CPU time
-(``SolverOptions.budget``): the same as the paper's ``nmpc`` (one period). It was off here while the budget was wall
-time: with one period an airframe episode (seed 0) flipped on a shared, loaded machine, where a failed QP needed the
-IPOPT rung that the wall-time budget cut; in CPU time other processes no longer spend it."""
+(``SolverOptions.budget``): the same as the paper's ``nmpc``, off by default (a closed loop in which it binds
+depends on the machine's load); ``options=SolverOptions(budget=1.0)`` sets one period."""
 
 
 def make_offset_free_policies(env, estimator: EstimatorConfig | None = None, solver: str = "fast",

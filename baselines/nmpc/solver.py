@@ -17,14 +17,14 @@ improved the merit over the shifted plan, is applied and reported ``"degraded (<
 ``"fallback_shift (<reason>)"`` or ``"fallback_hover (<reason>)"``. Solve times include every iteration of the call,
 the first call's included (there are no untimed start-up iterations).
 
-The real-time budget (``SolverOptions.budget``, in control periods of the process's CPU time; one period by default,
-for ``nmpc`` and ``nmpc-of``; ``None`` lifts it) bounds a step: the SQP stops iterating at it, IPOPT is started only
-while less than half of it is spent and stops itself after the other half (IPOPT's ``max_cpu_time``), so that a step
-stays within the budget plus at most one SQP iteration. CPU time, not wall time: a budget in wall time binds
-whenever other processes share the cores, so the same seed flew differently on a loaded machine; the process's CPU
-time is what the controller would get on a core of its own. It still varies with the CPU and a little with what else
-runs (caches, a shared physical core), so a closed loop in which the budget binds is not reproducible bit for bit;
-the counts say where it bound. Why a budget: under
+The real-time budget (``SolverOptions.budget``, in control periods of the process's CPU time; off by default, for
+reproducibility; ``budget=1.0`` for one control period, both NMPCs) bounds a step: the SQP stops iterating at it,
+IPOPT is started only while less than half of it is spent and stops itself after the other half (IPOPT's
+``max_cpu_time``), so that a step stays within the budget plus at most one SQP iteration. CPU time, not wall time:
+a budget in wall time binds whenever other processes share the cores, so the same seed flew differently on a loaded
+machine; the process's CPU time is what the controller would get on a core of its own. It still varies with the CPU
+and with what else runs (caches, two vCPUs on one physical core), so a closed loop in which the budget binds is not
+reproducible bit for bit (the counts say where it bound); that is why it is off by default. Why a budget: under
 a persistent model mismatch (an unmodelled 50 ms motor lag) the plant never follows the plan, the shifted plan starts
 every step over the speed limit with a merit of 1e4-1e5 (the soft speed penalty), the first iteration is judged
 untrusted, and the growing oscillation ends in 25 SQP iterations and IPOPT on step after step (about 200 ms per

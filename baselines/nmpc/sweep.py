@@ -457,7 +457,7 @@ def run_sweep(cases: Sequence[SweepCase], solvers: Sequence[str] = ("fast", "ipo
                 env = formation_env.parallel_env(scenario, max_cycles=int(round(max_time / delta)) + 1,
                                                  **(env_options or {}))
                 t0 = time.perf_counter()
-                # no real-time budget: the sweep measures the region of attraction of the converged ladder,
+                # never a real-time budget: the sweep measures the region of attraction of the converged ladder,
                 # which must not depend on the machine's speed (SolverOptions.budget)
                 policies = make_policies(env, options=SolverOptions(solver=SOLVER_ALIASES[solver], budget=None))
                 build_s[solver] += time.perf_counter() - t0
