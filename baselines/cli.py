@@ -8,6 +8,7 @@ works with the core install.
 from __future__ import annotations
 
 import importlib
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -164,10 +165,11 @@ def bench_suite(quick: bool, controllers: str | None, conditions: str | None, ep
     for kind in ("controller", "condition"):
         ranked = sorted(shares[kind].items(), key=lambda kv: -kv[1])
         click.echo(f"share of flying time per {kind}: " + ", ".join(f"{k} {v:.1%}" for k, v in ranked))
-    over = [(r["condition"], r["controller"], r["budget_hit_pct"]) for r in result.rows
-            if r.get("budget_hit_pct", 0.0) > 0]  # NaN (no budget) compares False
+    budgeted = [r for r in result.rows if math.isfinite(r.get("budget_hit_pct", math.nan))]
+    over = [(r["condition"], r["controller"], r["budget_hit_pct"]) for r in budgeted if r["budget_hit_pct"] > 0]
     click.echo("solver calls over the NMPC's real-time budget: " + (
-        ", ".join(f"{c}/{k} {v:.1f} %" for c, k, v in sorted(over, key=lambda t: -t[2])) if over else "none"))
+        ", ".join(f"{c}/{k} {v:.1f} %" for c, k, v in sorted(over, key=lambda t: -t[2])) if over
+        else "none" if budgeted else "no budget (SolverOptions.budget is off)"))
     if result.interrupted:
         raise click.exceptions.Exit(130)
 

@@ -90,13 +90,14 @@ def _finite_mean(values: Sequence[float]) -> float:
 
 
 def _solver_shares(traj: Trajectory) -> tuple[float, float]:
-    """(not-ok share, budget-hit share) [%] of the policy calls that reported a solver ``status``; NaN without any."""
+    """(not-ok share, budget-hit share) [%] of the policy calls that reported a solver ``status`` (the budget share of
+    those that flew with a budget); NaN without any."""
     stats = [s for items in traj.stats.values() for s in items if "status" in s]
-    if not stats:
-        return float("nan"), float("nan")
-    not_ok = sum(s["status"] != "ok" for s in stats)
-    hits = sum(bool(s.get("budget_stop") or s.get("over_budget")) for s in stats)
-    return 100.0 * not_ok / len(stats), 100.0 * hits / len(stats)
+    budgeted = [s for s in stats if "budget" in s]
+    not_ok = 100.0 * sum(s["status"] != "ok" for s in stats) / len(stats) if stats else float("nan")
+    hits = (100.0 * sum(bool(s["budget_stop"] or s["over_budget"]) for s in budgeted) / len(budgeted) if budgeted
+            else float("nan"))
+    return not_ok, hits
 
 
 def _median(values: np.ndarray) -> float:

@@ -265,3 +265,15 @@ def test_paper_ocp_is_the_same_function_without_the_options():
     b = np.asarray(of.dynamics(z, u, np.r_[p, np.zeros(6)], np.zeros(0))).ravel()
     np.testing.assert_array_equal(a, b)
     np.testing.assert_allclose(a[:13], np.asarray(step_function(params, DELTA)(z[:13], u)).ravel(), atol=1e-12)
+
+
+def test_episode_metrics_report_the_budget_share_only_where_a_budget_was_flown():
+    """``EpisodeMetrics.budget_hit_pct`` is NaN for an NMPC without a budget (not 0 %: nothing was measured against
+    one), a share in [0, 100] with one; ``solver_not_ok_pct`` is a share either way."""
+    from baselines.metrics import episode_metrics
+
+    env = formation_env.parallel_env("paper-2", max_cycles=5)
+    for options in (None, SolverOptions(budget=1.0)):
+        m = episode_metrics(run_episode(env, make_policies(env, options=options), seed=0), env, 0)
+        assert 0.0 <= m.solver_not_ok_pct <= 100.0
+        assert np.isnan(m.budget_hit_pct) if options is None else 0.0 <= m.budget_hit_pct <= 100.0
