@@ -53,9 +53,9 @@ from baselines.metrics import (  # noqa: F401  (re-exported: the episode metrics
     CSV_EPISODE_FIELDS,
     FINAL_FRACTION,
     EpisodeMetrics,
-    _finite_mean,
-    _median,
     episode_metrics,
+    finite_mean,
+    median_or_nan,
 )
 from baselines.rollout import FORMATION_THRESHOLD, HOLD_SECONDS, Trajectory
 from baselines.seeds import EVAL_SEED_BASE, check_disjoint, expand_seed_set
@@ -244,10 +244,10 @@ def summarise(metrics: Sequence[EpisodeMetrics], settings: IntervalSettings | No
         "peak_speed": float(np.max([m.peak_speed for m in metrics])),
         "follower_compute_p99_ms": p99("follower_wall"),
         "leader_compute_p99_ms": p99("leader_wall"),
-        "follower_cpu_ms": _median(_pooled(metrics, "follower_cpu")),
-        "leader_cpu_ms": _median(_pooled(metrics, "leader_cpu")),
+        "follower_cpu_ms": median_or_nan(_pooled(metrics, "follower_cpu")),
+        "leader_cpu_ms": median_or_nan(_pooled(metrics, "leader_cpu")),
         "first_call_ms": float(np.mean(first)) if first else float("nan"),
-        **{name: _finite_mean([getattr(m, name) for m in metrics]) for name in ("solver_not_ok_pct", "budget_hit_pct")},
+        **{name: finite_mean([getattr(m, name) for m in metrics]) for name in ("solver_not_ok_pct", "budget_hit_pct")},
     }
     if len(groups) > 1:
         per_seed = [_figures(g, settings, False) for g in groups.values()]

@@ -84,7 +84,8 @@ def _step_times(times: np.ndarray, skip_first: bool) -> dict[str, np.ndarray]:
     return {"follower": follower[np.isfinite(follower)], "leader": times[:, 0] * 1e3}
 
 
-def _finite_mean(values: Sequence[float]) -> float:
+def finite_mean(values: Sequence[float]) -> float:
+    """The mean of the finite values; NaN when there is none."""
     finite = [v for v in values if math.isfinite(v)]
     return float(np.mean(finite)) if finite else float("nan")
 
@@ -100,7 +101,8 @@ def _solver_shares(traj: Trajectory) -> tuple[float, float]:
     return not_ok, hits
 
 
-def _median(values: np.ndarray) -> float:
+def median_or_nan(values: np.ndarray) -> float:
+    """The median; NaN for an empty array."""
     return float(np.median(values)) if values.size else float("nan")
 
 
@@ -145,10 +147,10 @@ def episode_metrics(traj: Trajectory, env: Any, seed: int, final_fraction: float
         peak_speed=float(np.nanmax(speed)),
         peak_speed_time=float(traj.t[np.nanargmax(np.nanmax(speed, axis=1))]),
         effort=float(np.mean(np.asarray(effort).T[team[1:]])),
-        follower_compute_ms=_median(wall["follower"]),
-        leader_compute_ms=_median(wall["leader"]),
-        follower_cpu_ms=_median(cpu["follower"]),
-        leader_cpu_ms=_median(cpu["leader"]),
+        follower_compute_ms=median_or_nan(wall["follower"]),
+        leader_compute_ms=median_or_nan(wall["leader"]),
+        follower_cpu_ms=median_or_nan(cpu["follower"]),
+        leader_cpu_ms=median_or_nan(cpu["leader"]),
         first_call_ms=first,
         leader_velocity_error=float(np.mean(traj.velocity_error[1:, 0])),
         leader_velocity_error_final=float(np.mean(traj.velocity_error[1:, 0][traj.t[1:] >= traj.t[-1] - final_seconds

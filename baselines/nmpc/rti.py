@@ -152,6 +152,7 @@ class SqpResult:
         speed_excess: max_k ||v_{k+1}|| - v_max over the plan [m/s] (positive: the plan violates eq. 3).
         alpha: the last step length; step_inf: max |dU / u_scale| of the last step; ratio: its actual over
             predicted merit decrease; pred: its predicted decrease; soft_qps: QPs that needed the slacks.
+        budget_stop: the iterations stopped at ``cpu_deadline`` (the real-time budget).
     """
 
     U: np.ndarray
@@ -168,6 +169,7 @@ class SqpResult:
     ratio: float = 1.0
     pred: float = 0.0
     soft_qps: int = 0
+    budget_stop: bool = False
 
 
 class CondensedRti:
@@ -599,17 +601,18 @@ class CondensedRti:
                 break
             it, n, soft = nxt, n + 1, soft + int(nxt["soft"])
             good = it["converged"]
-        reason = ""
+        reason, budget_stop = "", False
         if not good:
             if not it["accepted"]:
                 reason = f"line search found no decrease (iteration {n})"
             elif deadline is not None and time.perf_counter() > deadline:
                 reason = f"time limit reached after {n} iterations"
             elif cpu_deadline is not None and time.process_time() > cpu_deadline:
-                reason = f"budget reached after {n} iterations"
+                reason, budget_stop = f"budget reached after {n} iterations", True
             else:
                 reason = f"not converged after {n} iterations (predicted decrease {it['pred']:.3g})"
         return SqpResult(U=self.to_u(it["U"]), lam=it["lam"].copy(), converged=good, iterations=n, reason=reason,
                          merit_start=first["phi0"], merit=it["phi"], cost=it["cost"],
                          speed_excess=self.speed_excess(it["vsq"]), alpha=it["alpha"], step_inf=it["step_inf"],
-                         ratio=it["ratio"], pred=it["pred"], soft_qps=soft)
+                         ratio=it["ratio"], pred=it["pred"], soft_qps=soft,
+                         budget_stop=budget_stop)

@@ -182,7 +182,7 @@ class OcpSolver:
                     "iterations": res.iterations, "reason": ""}
         reason = "qp_failed" if res is None else res.reason
         base = {"reason": reason, "iterations": 0 if res is None else res.iterations, "sqp": res}
-        if res is not None and res.reason.startswith("budget reached"):
+        if res is not None and res.budget_stop:
             base["budget_stop"] = True
         if o.escalate_ipopt and in_time and in_budget:
             outcome = self._try_ipopt(z0, p, P, base)
