@@ -19,8 +19,9 @@ Across conditions (strata: conditions), per controller and leader:
   training seeds are resampled first, one draw for every condition, then the episodes (``_seed_set_bootstrap``);
 * **probability of improvement** P(A > B): per condition the probability that an episode of A scores above one of
   B (ties count half: the Mann-Whitney U statistic over n_A n_B, ``scipy.stats.mannwhitneyu``), averaged over the
-  conditions, with a stratified bootstrap interval (A's and B's episodes resampled within each condition; for a
-  seed set that interval is conditional on its seeds: the seeds are not resampled here);
+  conditions, with a stratified bootstrap interval (A's and B's episodes resampled within each condition; where A
+  or B is a seed set, the two-level bootstrap: each resample draws A's and B's training seeds with replacement, one
+  draw for every condition, then the drawn seeds' episodes within each condition, ``_seed_set_draw``);
 * **performance profile**: the share of episodes whose score exceeds tau, for tau in [0, 1.5], with a
   pointwise bootstrap band (``plot_profiles``).
 """
@@ -80,53 +81,86 @@ def _strata(by_condition: dict[str, list[EpisodeMetrics]]) -> list[list[float]]:
     return strata
 
 
+def _scores_by_seed(by_condition: dict[str, list[EpisodeMetrics]], conditions: Sequence[str]
+                    ) -> tuple[list[str], list[dict[str, np.ndarray]]]:
+    """The training seeds and, per condition, each seed's episode scores."""
+    seeds = sorted({m.train_seed for c in conditions for m in by_condition[c]})
+    scores = [{seed: np.array([normalised_score(m) for m in by_condition[c] if m.train_seed == seed])
+               for seed in seeds} for c in conditions]
+    return seeds, scores
+
+
+def _seed_set_draw(seeds: list[str], scores: list[dict[str, np.ndarray]], rng: np.random.Generator
+                   ) -> list[np.ndarray]:
+    """One two-level resample of a seed set: the training seeds drawn with replacement (one draw for every
+    condition: one training run is one policy under all of them), then each drawn seed's episodes within each
+    condition; per condition the resampled scores."""
+    drawn = [seeds[i] for i in rng.integers(len(seeds), size=len(seeds))]
+    out = []
+    for per_seed in scores:
+        parts = [per_seed[seed][rng.integers(per_seed[seed].size, size=per_seed[seed].size)]
+                 for seed in drawn if per_seed[seed].size]
+        out.append(np.concatenate(parts) if parts else np.empty(0))
+    return out
+
+
 def _seed_set_bootstrap(by_condition: dict[str, list[EpisodeMetrics]], statistic: Callable[[np.ndarray], float],
                         settings: IntervalSettings) -> tuple[float, float, float]:
-    """The aggregate of a seed set (several training seeds): every resample draws the training seeds with
-    replacement, the same draw in every condition (one training run is one policy under all of them), then each
-    drawn seed's episodes within each condition (the two-level bootstrap of ``baselines.intervals``, stratified by
-    condition). One seed: ``stratified_bootstrap`` over the conditions' episodes."""
-    seeds = sorted({m.train_seed for items in by_condition.values() for m in items})
+    """The aggregate of a seed set (several training seeds): the two-level bootstrap of ``_seed_set_draw``
+    (stratified by condition). One seed: ``stratified_bootstrap`` over the conditions' episodes."""
+    seeds, scores = _scores_by_seed(by_condition, list(by_condition))
     if len(seeds) < 2:
         return stratified_bootstrap(_strata(by_condition), statistic, settings)
-    scores = [{seed: np.array([normalised_score(m) for m in items if m.train_seed == seed]) for seed in seeds}
-              for items in by_condition.values()]
     pooled = np.concatenate([a for per_seed in scores for a in per_seed.values()])
     estimate = float(statistic(pooled))
     rng = np.random.default_rng(settings.seed)
     values = np.empty(settings.n_resamples)
     for b in range(settings.n_resamples):
-        drawn = [seeds[i] for i in rng.integers(len(seeds), size=len(seeds))]
-        parts = [per_seed[seed][rng.integers(per_seed[seed].size, size=per_seed[seed].size)]
-                 for per_seed in scores for seed in drawn if per_seed[seed].size]
-        values[b] = statistic(np.concatenate(parts))
+        values[b] = statistic(np.concatenate(_seed_set_draw(seeds, scores, rng)))
     return percentile_interval(values, estimate, settings.level)
+
+
+def _p_greater(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray]) -> np.ndarray:
+    """Per pair of samples (one per condition) the probability that x scores above y, ties half (the Mann-Whitney U
+    over n_x n_y), averaged over the pairs; vectorised over leading batch axes."""
+    per_condition = []
+    for x, y in zip(xs, ys):
+        greater = (x[..., :, None] > y[..., None, :]).mean(axis=(-1, -2))
+        ties = (x[..., :, None] == y[..., None, :]).mean(axis=(-1, -2))
+        per_condition.append(greater + 0.5 * ties)
+    return np.mean(per_condition, axis=0)
 
 
 def probability_of_improvement(a: dict[str, list[EpisodeMetrics]], b: dict[str, list[EpisodeMetrics]],
                                settings: IntervalSettings = DEFAULT_INTERVALS) -> tuple[float, float, float]:
-    """P(A > B) over the conditions both flew (module docstring), ``(estimate, lo, hi)``."""
+    """P(A > B) over the conditions both flew (module docstring), ``(estimate, lo, hi)``. Where A or B holds
+    several training seeds its seeds are resampled too (``_seed_set_draw``, percentile interval); else scipy's
+    stratified bootstrap over the episodes."""
     from scipy.stats import bootstrap
 
     conditions = [c for c in a if c in b]
     if not conditions:
         return math.nan, math.nan, math.nan
-    samples = []
-    for c in conditions:
-        samples += [np.array([normalised_score(m) for m in a[c]]), np.array([normalised_score(m) for m in b[c]])]
-
-    def prob(*xs: np.ndarray, axis: int = -1) -> np.ndarray:
-        per_condition = []
-        for x, y in zip(xs[0::2], xs[1::2]):
-            greater = (x[..., :, None] > y[..., None, :]).mean(axis=(-1, -2))
-            ties = (x[..., :, None] == y[..., None, :]).mean(axis=(-1, -2))
-            per_condition.append(greater + 0.5 * ties)
-        return np.mean(per_condition, axis=0)
-
-    estimate = float(prob(*samples))
+    seeds_a, scores_a = _scores_by_seed(a, conditions)
+    seeds_b, scores_b = _scores_by_seed(b, conditions)
+    xs = [np.concatenate(list(s.values())) for s in scores_a]
+    ys = [np.concatenate(list(s.values())) for s in scores_b]
+    estimate = float(_p_greater(xs, ys))
+    n_resamples = min(settings.n_resamples, 2000)
+    if len(seeds_a) > 1 or len(seeds_b) > 1:
+        rng = np.random.default_rng(settings.seed)
+        values = np.empty(n_resamples)
+        for k in range(n_resamples):
+            values[k] = _p_greater(_seed_set_draw(seeds_a, scores_a, rng), _seed_set_draw(seeds_b, scores_b, rng))
+        return percentile_interval(values, estimate, settings.level)
+    samples = [s for pair in zip(xs, ys) for s in pair]
     if any(s.size < 2 for s in samples) or all(np.all(s == s[0]) for s in samples):
         return estimate, estimate, estimate
-    result = bootstrap(tuple(samples), prob, n_resamples=min(settings.n_resamples, 2000), vectorized=True,
+
+    def prob(*zs: np.ndarray, axis: int = -1) -> np.ndarray:
+        return _p_greater(zs[0::2], zs[1::2])
+
+    result = bootstrap(tuple(samples), prob, n_resamples=n_resamples, vectorized=True,
                        paired=False, confidence_level=settings.level, method=settings.mean_method,
                        random_state=np.random.default_rng(settings.seed))
     lo, hi = float(result.confidence_interval.low), float(result.confidence_interval.high)

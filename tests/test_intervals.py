@@ -137,3 +137,28 @@ def test_the_aggregate_of_a_seed_set_resamples_its_training_seeds():
     one = {(c, "one", "pd"): episodes(0.005, "") + episodes(0.2, "") for c in ("c1", "c2")}
     single = ag.aggregate_rows(one)[0]  # the same scores as one policy's episodes: resampled as episodes only
     assert single["iqm_score_hi"] - single["iqm_score_lo"] < row["iqm_score_hi"] - row["iqm_score_lo"] - 0.2
+
+
+def test_probability_of_improvement_resamples_a_seed_sets_training_seeds():
+    """A seed set whose seed "0" always beats B and seed "1" always loses to it: P(set > B) is 0.5, and its interval
+    spans draws of (0, 0) to (1, 1), near [0, 1] (the seeds disagree); the same episodes as one policy's (no seed
+    labels) give the episode-only bootstrap, far narrower. Reproducible."""
+    import dataclasses
+
+    rng = np.random.default_rng(7)
+
+    def episodes(error_m: float, seed: str, n: int = 10) -> list[EpisodeMetrics]:
+        return [dataclasses.replace(_metric(error_m * (1 + 0.02 * rng.standard_normal())), train_seed=seed)
+                for _ in range(n)]
+
+    b = {c: episodes(0.02, "", 20) for c in ("c1", "c2")}
+    seed_set = {c: episodes(0.005, "0") + episodes(0.2, "1") for c in ("c1", "c2")}
+    p, lo, hi = ag.probability_of_improvement(seed_set, b)
+    assert p == pytest.approx(0.5) and lo < 0.1 and hi > 0.9
+    assert ag.probability_of_improvement(seed_set, b) == (p, lo, hi)
+    as_one = {c: [dataclasses.replace(m, train_seed="") for m in items] for c, items in seed_set.items()}
+    p1, lo1, hi1 = ag.probability_of_improvement(as_one, b)
+    assert p1 == pytest.approx(p) and hi1 - lo1 < 0.5 * (hi - lo)
+    # the other side a seed set: the same symmetry
+    q, q_lo, q_hi = ag.probability_of_improvement(b, seed_set)
+    assert q == pytest.approx(0.5) and q_lo < 0.1 and q_hi > 0.9
