@@ -134,6 +134,15 @@ def test_failed_ipopt_solve_is_reported_and_safe():
     assert "Maximum_Iterations" in ctrl.last_stats["status"]
 
 
+def test_nlpsol_options_reach_casadi_and_the_rest_ipopt():
+    """``ipopt_options`` keys that are CasADi nlpsol options (``compiler``, ``jit``...) are not prefixed with
+    ``ipopt.`` (IPOPT would reject them); the others are IPOPT's."""
+    opts = SolverOptions(solver="ipopt", ipopt_options={"jit": False, "compiler": "shell", "max_iter": 1})
+    ctrl = FollowerNmpc(PARAMS, [0.0, -1.0, 0.0], NmpcWeights(**WEIGHTS), options=opts)
+    ctrl.solve(hover_state((0.3, 1.35, 0.15)), [-0.3, -1.35, -0.15], np.zeros(3), np.zeros(3))
+    assert "Maximum_Iterations" in ctrl.last_stats["status"]  # max_iter reached IPOPT
+
+
 def test_compiled_code_is_cached(monkeypatch):
     first = FollowerNmpc(PARAMS, [0.0, 1.0, 0.0], NmpcWeights(**WEIGHTS))
     if not first.solver.compiled:

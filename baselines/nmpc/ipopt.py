@@ -13,6 +13,10 @@ import numpy as np
 from baselines.nmpc.model import INPUT_DIM
 from baselines.nmpc.ocp import OcpSpec, SolverOptions
 
+NLPSOL_OPTIONS = ("jit", "compiler", "jit_options", "jit_cleanup", "jit_name", "jit_temp_suffix")
+"""Keys of ``SolverOptions.ipopt_options`` that are CasADi ``nlpsol`` options, passed as they are (``jit``: compile
+the NLP's functions); every other key is an IPOPT option (``ipopt.`` prefixed where it is not)."""
+
 
 class IpoptNlp:
     """The OCP of ``spec`` as an IPOPT NLP in the variables (z_1..z_N, u_0..u_{N-1}, s_0..s_{N-1}).
@@ -75,7 +79,7 @@ class IpoptNlp:
             opts["ipopt.max_wall_time"] = float(self.max_wall_time)
         if self.max_cpu_time:  # the real-time budget, in the process's CPU time
             opts["ipopt.max_cpu_time"] = float(self.max_cpu_time)
-        opts.update({k if k.startswith("ipopt.") or k in ("jit",) else f"ipopt.{k}": v
+        opts.update({k if k.startswith("ipopt.") or k in NLPSOL_OPTIONS else f"ipopt.{k}": v
                      for k, v in self.options.ipopt_options.items()})
         self._nlp = ca.nlpsol(f"{spec.name}_ipopt", "ipopt", nlp, opts)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
