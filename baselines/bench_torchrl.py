@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 SCALE = 0.05
-TARGETS = {1: 0.25, 1024: 0.50}  # issue 19: the TorchRL rollout's share of the vector_env step's agent-steps/s
+TARGETS = {1: 0.25, 1024: 0.50}  # the targets: the TorchRL rollout's share of the vector_env step's agent-steps/s
 
 
 @dataclass

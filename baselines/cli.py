@@ -194,7 +194,8 @@ def bench_torchrl(seconds: float, scenario: str) -> None:
 @bench.command("nmpc")
 @click.option("--steps", default=200, show_default=True, type=click.IntRange(min=1),
               help="Closed-loop steps per controller.")
-@click.option("--quick", is_flag=True, help="Fewer steps and followers (smoke test); with --sweep: issue 7's starts.")
+@click.option("--quick", is_flag=True,
+              help="Fewer steps and followers (smoke test); with --sweep: six starts (sweep.quick_cases).")
 @click.option("--scaling", default=None,
               help="Leader scaling: comma-separated follower counts M (default 1,2,5,10,20,50; --quick: 1,2).")
 @click.option("--sweep", is_flag=True,
@@ -216,7 +217,7 @@ def bench_nmpc(steps: int, quick: bool, scaling: str | None, sweep: bool, solver
                sweep_seed: int) -> None:
     """Per-solve times of the fast NMPC and of plain IPOPT in the same run, and the leader's scaling in M.
 
-    With --sweep: the region of attraction (issue 7): perturbed starts (attitude, velocity, displacement of the
+    With --sweep: the region of attraction: perturbed starts (attitude, velocity, displacement of the
     leader and follower F1) flown with each solver; success = no termination and every follower within 5 cm.
     """
     try:

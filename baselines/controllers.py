@@ -371,7 +371,7 @@ register("rllib", _make_rllib, path="required", own_leader=True, missing=_rllib_
          "learned leader, or the fixed leader it was trained with)")
 
 
-# ---------------------------------------------------------------- the offset-free NMPC (issue 17, beyond the paper)
+# ---------------------------------------------------------------- the offset-free NMPC (beyond the paper)
 
 OF_LAG_MODEL = 0.05
 """[s] the actuator time constant of ``nmpc-of-lag``'s prediction model (that of the suite's ``motor-lag`` plant)."""
@@ -422,7 +422,7 @@ register("distilled", _make_distilled, path="optional", missing=_ppo_missing, ba
          "distilled:PATH (a policy zip or a run folder of `formation-env imitate`)")
 
 
-# ---------------------------------------------------------------- benchmarl:DIR (baselines/benchmarl, issue 19)
+# ---------------------------------------------------------------- benchmarl:DIR (baselines/benchmarl)
 
 
 def _benchmarl_missing() -> str | None:

@@ -213,3 +213,14 @@ def test_mkdocs_build_strict(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     page = (tmp_path / "site" / "environment" / "index.html").read_text()
     assert not re.search(r"&lt;!-- table:", page) and "beta_FL" in page
+
+
+def test_code_help_and_shipped_readmes_do_not_point_at_issue_numbers():
+    """A user reads the code, the CLI help and the shipped READMEs without the issue tracker: what a reference to
+    "issue 7" meant is written out instead."""
+    pattern = re.compile(r"\bissue\s+#?\d+|\bthe issue\b|\bissue's\b", re.IGNORECASE)
+    files = [*ROOT.glob("formation_env/**/*.py"), *ROOT.glob("baselines/**/*.py"), *ROOT.glob("examples/**/*.py"),
+             *ROOT.glob("baselines/**/shipped/**/*.md")]
+    hits = [f"{f.relative_to(ROOT)}:{n}: {line.strip()}" for f in files
+            for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1) if pattern.search(line)]
+    assert not hits, "\n".join(hits)

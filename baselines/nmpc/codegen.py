@@ -56,7 +56,7 @@ def find_compiler() -> str | None:
     return None
 
 
-# Generated code: -O3. With the eq. 4 coordinates of issue 7 the QP data is the largest part of a solve, and -O3
+# Generated code: -O3. With the input coordinates of eq. 4 (rti.py) the QP data is the largest part of a solve, and -O3
 # evaluates it 15 % faster than -O1 for the paper-5 leader (0.47 against 0.55 ms CPU, min of 5 x 300 calls, same
 # run) for a longer first build (leader-5: about 30 s instead of 13 s on the shared machine; cached afterwards).
 # (-O1 had been chosen when both ran as fast; -O2 was no faster than -O1.)

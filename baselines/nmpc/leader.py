@@ -22,7 +22,7 @@ subject to the dynamics (eq. 2), u in U (eq. 4) and ||v|| <= v_max (eq. 3, softe
 
   i.e. the follower is assumed to close its error at the speed left over by the leader's motion, saturating
   with the distance at rate alpha [1/m] (a tuning parameter, ``DEFAULT_ALPHA``). (v_max - ||v_L||) is clamped
-  at 0 as the issue asks. e / ||e|| (1 - exp(-alpha ||e||)) is evaluated with a smoothed norm so that it tends
+  at 0 (no negative speed budget). e / ||e|| (1 - exp(-alpha ||e||)) is evaluated with a smoothed norm so that it tends
   to alpha e at e = 0. ||v_L|| in eq. 13 is smoothed as sqrt(||v_L||^2 + eps^2), eps = 0.01 m/s: the exact norm
   has a cone at v_L = 0, exactly where the formation term pushes the leader at start-up, and a Gauss-Newton
   linearisation there flips direction every iteration (diverging closed loop). The smoothing changes the predicted
