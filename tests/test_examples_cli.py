@@ -189,3 +189,13 @@ def test_robustness_conditions_example(tmp_path):
     # 5 s flights (--short) are too short for the held-formation rule (in the band for the last 5 s): the nominal
     # teams are near their slots and did not crash
     assert all(float(r[3]) < 5.0 and r[4] == "no" for r in nominal), nominal
+
+
+def test_thrust_loss_recovery_example(tmp_path):
+    """The offset-free NMPC's follower 1 is back within 3 cm of its slot 5 s after losing 20 % of its thrust (the
+    paper NMPC is not: docs/nmpc.md has the 20-episode figures of the full run)."""
+    pytest.importorskip("casadi")
+    out = run_example("thrust_loss_recovery.py", tmp_path)
+    m = re.search(rf"nmpc-of: follower 1 at t = 15 s: median {NUMBER} cm, max {NUMBER} cm; within 3 cm in 1 of 1", out)
+    assert m, out
+    assert float(m.group(2)) < 3.0
