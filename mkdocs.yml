@@ -83,6 +83,8 @@ nav:
       - "Suite run, motor-lag (raw output)": suite/motor-lag/suite.md
       - "Nominal seed set, evaluate (raw output)": seeds/nominal-evaluate/table.md
       - "Nominal seed set, suite (raw output)": seeds/nominal-suite/suite.md
+      - "Robust seed set, evaluate (raw output)": seeds/robust-evaluate/table.md
+      - "Robust seed set, suite (raw output)": seeds/robust-suite/suite.md
       - "formation-env paper (raw output)": figures/results.md
   - Reference:
       - Project layout: layout.md

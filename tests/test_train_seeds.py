@@ -75,8 +75,9 @@ def test_the_cli_passes_the_other_options_on_and_rejects_seed_with_seeds(tmp_pat
     assert failed.exit_code == 1 and "seed(s) [1] failed" in failed.output
 
 
-def test_the_shipped_nominal_seed_set_is_one_recipe_over_distinct_seeds():
-    """baselines/ppo/shipped/seeds/nominal: the seed-set controller names every run, each a policy of the same
+@pytest.mark.parametrize("recipe", ["nominal", "robust"])
+def test_the_shipped_seed_sets_are_one_recipe_over_distinct_seeds(recipe):
+    """baselines/ppo/shipped/seeds/<recipe>: the seed-set controller names every run, each a policy of the same
     training settings but its seed, and the seeds are distinct."""
     pytest.importorskip("stable_baselines3")
     from pathlib import Path
@@ -85,7 +86,7 @@ def test_the_shipped_nominal_seed_set_is_one_recipe_over_distinct_seeds():
     from baselines.ppo.policy import read_meta, resolve_path
     from baselines.seeds import expand_seed_set
 
-    folder = Path(baselines.__file__).parent / "ppo" / "shipped" / "seeds" / "nominal"
+    folder = Path(baselines.__file__).parent / "ppo" / "shipped" / "seeds" / recipe
     runs = expand_seed_set(str(folder))
     labels = [label for _, label in runs]
     assert len(runs) >= 3 and labels == [str(s) for s in range(len(runs))]
@@ -98,3 +99,7 @@ def test_the_shipped_nominal_seed_set_is_one_recipe_over_distinct_seeds():
     keys = set().union(*configs)
     assert [{k: (configs[0].get(k), c.get(k)) for k in keys if c.get(k) != configs[0].get(k)} for c in configs[1:]
             ] == [{}] * (len(runs) - 1)
+    from baselines.ppo.train import RECIPES
+
+    # and the settings are the recipe's (``train --recipe``): e.g. the robust env options, alive bonus, warm start
+    assert {k: configs[0].get(k) or ({} if k == "env_options" else None) for k in RECIPES[recipe]} == RECIPES[recipe]
