@@ -312,3 +312,19 @@ def test_dagger_aggregates_every_iteration_and_refits(tmp_path):
         x, y = data["x"], data["y"]
     assert x.shape == (80, features.size)
     assert np.abs(y).max() > 0 and np.all(np.abs(y) <= 0.05)  # the toy expert's labels (0.05 tanh)
+
+
+def test_the_shipped_distilled_follower_survives_the_starts_its_predecessor_flipped_from():
+    """The shipped ``distilled`` policy (10 DAgger iterations) behind the NMPC leader, on the two nominal evaluation
+    starts from which the 2-iteration policy it replaced flipped within 33 and 40 steps (seeds 1,000,003 and
+    1,000,009): 100 steps (5 s) without a termination, the followers closing in on their slots."""
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("casadi")
+    from baselines.rollout import run_episode
+
+    env = formation_env.parallel_env("paper-2", max_cycles=100)
+    policies = controllers.make_policies("distilled", env, leader="nmpc")
+    for seed in (1_000_003, 1_000_009):
+        trajectory = run_episode(env, policies, seed=seed)
+        assert trajectory.termination_reason == "", (seed, trajectory.termination_reason)
+        assert np.all(trajectory.formation_error[-1] < trajectory.formation_error[0]), seed
