@@ -131,6 +131,18 @@ def _p_greater(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray]) -> np.ndarray
     return np.mean(per_condition, axis=0)
 
 
+def _p_greater_1d(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray]) -> float:
+    """``_p_greater`` for one-dimensional samples by counting (sorted y: the y below each x and the ties), O(n log n)
+    instead of the n_x n_y comparisons; the two-level bootstrap calls it once per resample."""
+    per_condition = []
+    for x, y in zip(xs, ys):
+        y_sorted = np.sort(y)
+        below = np.searchsorted(y_sorted, x, side="left").sum()
+        below_or_tied = np.searchsorted(y_sorted, x, side="right").sum()
+        per_condition.append(0.5 * (below + below_or_tied) / (x.size * y.size))
+    return float(np.mean(per_condition))
+
+
 def probability_of_improvement(a: dict[str, list[EpisodeMetrics]], b: dict[str, list[EpisodeMetrics]],
                                settings: IntervalSettings = DEFAULT_INTERVALS) -> tuple[float, float, float]:
     """P(A > B) over the conditions both flew (module docstring), ``(estimate, lo, hi)``. Where A or B holds
@@ -151,7 +163,7 @@ def probability_of_improvement(a: dict[str, list[EpisodeMetrics]], b: dict[str, 
         rng = np.random.default_rng(settings.seed)
         values = np.empty(n_resamples)
         for k in range(n_resamples):
-            values[k] = _p_greater(_seed_set_draw(seeds_a, scores_a, rng), _seed_set_draw(seeds_b, scores_b, rng))
+            values[k] = _p_greater_1d(_seed_set_draw(seeds_a, scores_a, rng), _seed_set_draw(seeds_b, scores_b, rng))
         return percentile_interval(values, estimate, settings.level)
     samples = [s for pair in zip(xs, ys) for s in pair]
     if any(s.size < 2 for s in samples) or all(np.all(s == s[0]) for s in samples):

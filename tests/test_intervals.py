@@ -162,3 +162,14 @@ def test_probability_of_improvement_resamples_a_seed_sets_training_seeds():
     # the other side a seed set: the same symmetry
     q, q_lo, q_hi = ag.probability_of_improvement(b, seed_set)
     assert q == pytest.approx(0.5) and q_lo < 0.1 and q_hi > 0.9
+
+
+def test_the_counting_probability_of_improvement_equals_the_pairwise_one():
+    """``_p_greater_1d`` (sorted counts, used per bootstrap resample) gives the pairwise comparison's value, ties
+    counted half, on samples with many ties and of unequal sizes."""
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        xs = [np.round(rng.random(rng.integers(1, 40)), 1) for _ in range(3)]
+        ys = [np.round(rng.random(rng.integers(1, 40)), 1) for _ in range(3)]
+        assert ag._p_greater_1d(xs, ys) == pytest.approx(float(ag._p_greater(xs, ys)), abs=1e-12)
+    assert ag._p_greater_1d([np.array([1.0, 1.0])], [np.array([1.0])]) == 0.5
