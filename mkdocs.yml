@@ -80,7 +80,6 @@ nav:
       - Training seeds: training-seeds.md
       - Benchmarks: benchmarks.md
       - "Suite run (raw output)": suite/suite.md
-      - "Suite run, motor-lag (raw output)": suite/motor-lag/suite.md
       - "Nominal seed set, evaluate (raw output)": seeds/nominal-evaluate/table.md
       - "Nominal seed set, suite (raw output)": seeds/nominal-suite/suite.md
       - "Robust seed set, evaluate (raw output)": seeds/robust-evaluate/table.md
