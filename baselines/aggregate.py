@@ -133,14 +133,17 @@ def _p_greater(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray]) -> np.ndarray
 
 def _p_greater_1d(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray]) -> float:
     """``_p_greater`` for one-dimensional samples by counting (sorted y: the y below each x and the ties), O(n log n)
-    instead of the n_x n_y comparisons; the two-level bootstrap calls it once per resample."""
+    instead of the n_x n_y comparisons; the two-level bootstrap calls it once per resample. A condition in which a
+    resample drew no episode of A or of B is left out of that resample's mean (NaN when none is left)."""
     per_condition = []
     for x, y in zip(xs, ys):
+        if not (x.size and y.size):
+            continue
         y_sorted = np.sort(y)
         below = np.searchsorted(y_sorted, x, side="left").sum()
         below_or_tied = np.searchsorted(y_sorted, x, side="right").sum()
         per_condition.append(0.5 * (below + below_or_tied) / (x.size * y.size))
-    return float(np.mean(per_condition))
+    return float(np.mean(per_condition)) if per_condition else math.nan
 
 
 def probability_of_improvement(a: dict[str, list[EpisodeMetrics]], b: dict[str, list[EpisodeMetrics]],

@@ -173,3 +173,5 @@ def test_the_counting_probability_of_improvement_equals_the_pairwise_one():
         ys = [np.round(rng.random(rng.integers(1, 40)), 1) for _ in range(3)]
         assert ag._p_greater_1d(xs, ys) == pytest.approx(float(ag._p_greater(xs, ys)), abs=1e-12)
     assert ag._p_greater_1d([np.array([1.0, 1.0])], [np.array([1.0])]) == 0.5
+    assert ag._p_greater_1d([np.array([1.0]), np.empty(0)], [np.array([0.0]), np.array([2.0])]) == 1.0
+    assert math.isnan(ag._p_greater_1d([np.empty(0)], [np.array([1.0])]))
