@@ -25,12 +25,14 @@ WITHIN_CM = 3.0
 """[cm] Back on the slot: follower 1 within this of it 10 s after the loss."""
 
 
-def recovery(name: str, episodes: int, max_cycles: int = 400) -> tuple[np.ndarray, np.ndarray]:
-    """Follower 1's error at the end (t = max_cycles delta) and its maximum over the last 5 s [cm], per episode."""
+def recovery(name: str, episodes: int, max_cycles: int = 400) -> tuple[float, np.ndarray, np.ndarray]:
+    """The episodes' end time t = max_cycles delta [s], and per episode follower 1's error at that time and its
+    maximum over the last 5 s [cm] (inf for an episode that crashed)."""
     condition = select_conditions("thrust-loss")[0]
     env = formation_env.parallel_env("paper-2", max_cycles=max_cycles, **COMMON_OPTIONS, **condition.options)
     policies = controllers.make_policies(name, env, leader=name)
-    last_5s = int(round(5.0 / env.unwrapped.scenario.delta))
+    delta = env.unwrapped.scenario.delta
+    last_5s = int(round(5.0 / delta))
     at_end, worst = [], []
     for seed in range(EVAL_SEED_BASE, EVAL_SEED_BASE + episodes):
         trajectory = run_episode(env, policies, seed=seed)
@@ -40,7 +42,7 @@ def recovery(name: str, episodes: int, max_cycles: int = 400) -> tuple[np.ndarra
         at_end.append(error_cm[-1])
         worst.append(np.max(error_cm[-last_5s:]))
     env.close()
-    return np.array(at_end), np.array(worst)
+    return max_cycles * delta, np.array(at_end), np.array(worst)
 
 
 def main() -> None:
@@ -49,11 +51,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--short", action="store_true", help="nmpc-of, one episode of 15 s (smoke test)")
     args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes must be at least 1 (got {args.episodes})")
     episodes, max_cycles = (1, 300) if args.short else (args.episodes, 400)
     names = ["nmpc-of"] if args.short else args.controllers.split(",")
     for name in names:
-        at_end, worst = recovery(name, episodes, max_cycles)
-        t_end = max_cycles * 0.05
+        t_end, at_end, worst = recovery(name, episodes, max_cycles)
         print(f"{name}: follower 1 at t = {t_end:.0f} s: median {np.median(at_end):.2f} cm, max {at_end.max():.2f} cm; "
               f"within {WITHIN_CM:.0f} cm in {(at_end <= WITHIN_CM).sum()} of {episodes} episodes; "
               f"max over the last 5 s {worst.max():.2f} cm")

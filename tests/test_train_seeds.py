@@ -102,4 +102,4 @@ def test_the_shipped_seed_sets_are_one_recipe_over_distinct_seeds(recipe):
     from baselines.ppo.train import RECIPES
 
     # and the settings are the recipe's (``train --recipe``): e.g. the robust env options, alive bonus, warm start
-    assert {k: configs[0].get(k) or ({} if k == "env_options" else None) for k in RECIPES[recipe]} == RECIPES[recipe]
+    assert {k: configs[0][k] for k in RECIPES[recipe]} == RECIPES[recipe]
