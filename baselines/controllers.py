@@ -23,6 +23,8 @@ Built-in entries:
 * ``ppo``: the shipped nominal PPO follower policy; ``ppo:PATH`` a saved policy zip or a training run folder;
 * ``rllib:PATH``: an RLlib checkpoint or run folder of ``formation-env rllib train`` (``baselines.rllib``, the
   ``rllib`` extra), flying its learned leader or the fixed leader it was trained with;
+* ``distilled``, ``distilled:PATH``: the NMPC follower distilled by DAgger (``baselines.imitation``);
+  ``distilled-team``, ``distilled-team:PATH``: the NMPC leader distilled too, with its followers (own leader);
 * ``ppo-robust``: the shipped robust PPO follower policy (``baselines/ppo/shipped/paper2_follower_ppo_robust.zip``,
   trained by ``formation-env train --recipe robust``).
 
@@ -421,6 +423,47 @@ register("distilled", _make_distilled, path="optional", missing=_ppo_missing, ba
          description="the NMPC distilled into a follower policy (DAgger, baselines.imitation): the shipped policy, or "
          "distilled:PATH (a policy zip or a run folder of `formation-env imitate`)")
 
+
+
+def _make_distilled_team(env: Any, path: str | None, leader: LeaderFactory) -> dict[str, Policy]:
+    """The distilled team (``baselines.imitation.team``): the NMPC leader distilled by DAgger and its followers
+    (registered ``own_leader``: ``--leaders`` does not apply)."""
+    problem = _ppo_missing()
+    if problem is not None:
+        raise RuntimeError(f"the distilled team needs {problem}")
+    from baselines.imitation.team import LEADER_POLICY, load_leader, read_team
+
+    folder, team = read_team(path)
+    leader = load_leader(env, folder / LEADER_POLICY)
+    if team.get("follower_policy"):
+        policies = _ppo_from(env, folder / team["follower_policy"], lambda _env: leader)
+    else:
+        name, _, spec_path = team["followers"].partition(":")
+        policies = make_policies(name, env, spec_path or None, leader=lambda _env: leader)
+    policies["leader"] = leader
+    return policies
+
+
+POLICY_FILE_CONTROLLERS = ("distilled", "ppo", "ppo-robust")
+"""Follower controllers that are one policy file (``policy_file``)."""
+
+
+def policy_file(spec: str) -> Path | None:
+    """The policy file behind a follower controller spec (``distilled``, ``ppo:PATH`` ...), None for a controller
+    that is not one file (``nmpc``, ``pd``)."""
+    name, _, path = spec.partition(":")
+    if name not in POLICY_FILE_CONTROLLERS:
+        return None
+    from baselines.ppo.policy import resolve_path
+
+    if path:
+        return resolve_path(path)
+    return {"distilled": DISTILLED_FILE, "ppo": resolve_path(None), "ppo-robust": ROBUST_PPO_FILE}[name]
+
+
+register("distilled-team", _make_distilled_team, path="optional", missing=_ppo_missing, own_leader=True,
+         description="the NMPC leader and followers distilled (DAgger, baselines.imitation.team): the shipped team, or "
+         "distilled-team:PATH (a run folder of `formation-env imitate --agent team`)")
 
 # ---------------------------------------------------------------- benchmarl:DIR (baselines/benchmarl)
 

@@ -328,3 +328,111 @@ def test_the_shipped_distilled_follower_survives_the_starts_its_predecessor_flip
         trajectory = run_episode(env, policies, seed=seed)
         assert trajectory.termination_reason == "", (seed, trajectory.termination_reason)
         assert np.all(trajectory.formation_error[-1] < trajectory.formation_error[0]), seed
+
+
+# ------------------------------------------------------------------------------------------ the leader and the team
+
+
+def _toy_leader_expert(env):
+    """Leader: a fixed nonlinear function of its own observation; followers: hover."""
+    n = env.observation_space("leader").shape[0]
+    w = np.linspace(-1.0, 1.0, n * 4).reshape(n, 4)
+
+    def leader(obs):
+        return (0.05 * np.tanh(np.nan_to_num(np.asarray(obs, np.float64)) @ w)).astype(np.float32)
+
+    return {a: (leader if a == "leader" else controllers.HoverPolicy()) for a in env.possible_agents}
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5])
+def test_leader_dagger_labels_are_the_expert_leaders_actions_on_the_learners_states(beta):
+    from baselines.training.features import LeaderFeatures
+
+    venv = formation_env.vector_env("paper-2", 2, max_cycles=25)
+    single = formation_env.parallel_env("paper-2", max_cycles=25)
+    features = LeaderFeatures(single.observation_layout("leader"))
+
+    def student(x):
+        return 0.03 * np.tanh(x[:, :4])  # a learner unlike the expert
+
+    ro = dagger.rollout_leader(venv, single, student, _toy_leader_expert, "pd", features, beta, seed=300_000,
+                               rng=np.random.default_rng(0))
+    expert = _toy_leader_expert(single)["leader"]
+    assert np.array_equal(ro.steps, [25, 25]) and len(ro.y) == 2 * 25 and np.all(ro.follower == -1)
+    assert np.array_equal(ro.y, np.stack([expert(o) for o in ro.obs]))  # label = expert leader(observation seen)
+    assert np.array_equal(ro.x, features(ro.obs))
+    mine = np.clip(student(ro.x), -1, 1).astype(np.float32)
+    assert np.array_equal(ro.executed[ro.expert_acted], ro.y[ro.expert_acted])
+    assert np.array_equal(ro.executed[~ro.expert_acted], mine[~ro.expert_acted])
+    assert not ro.expert_acted.any() if beta == 0.0 else 0.2 < ro.expert_acted.mean() < 0.8
+    # replay: the leader's executed actions and the PD followers (the `followers` spec) give the same states
+    replay = formation_env.vector_env("paper-2", 2, max_cycles=25)
+    pd = [controllers.make_policies("pd", single, leader="pd") for _ in range(2)]
+    obs, _ = replay.reset(seed=300_000)
+    for k in range(25):
+        assert np.array_equal(obs["leader"].astype(np.float32), ro.obs[2 * k:2 * k + 2])
+        followers = np.stack([[pd[e][f"follower_{j}"](obs["followers"][e, j - 1]) for j in (1, 2)] for e in (0, 1)])
+        obs, *_ = replay.step({"leader": ro.executed[2 * k:2 * k + 2], "followers": followers})
+
+
+def test_a_team_run_flies_as_distilled_team_and_its_leader_file_is_refused_as_a_follower(tmp_path):
+    from click.testing import CliRunner
+
+    from baselines.imitation.commands import imitate_command
+    from baselines.imitation.team import LeaderStudentPolicy
+    from baselines.training.features import LeaderFeatures
+
+    out = tmp_path / "team"
+    args = ["--expert", "pd", "--agent", "team", "--followers", "pd", "--iterations", "1", "--n-envs", "1",
+            "--max-cycles", "15", "--epochs", "1", "--conditions", "nominal", "--net-arch", "8", "--out", str(out)]
+    res = CliRunner().invoke(imitate_command, args)
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "team.json").read_text()) == {"followers": "pd", "follower_policy": None}
+    env = formation_env.parallel_env("paper-2")
+    policies = controllers.make_policies("distilled-team", env, str(out), leader="nmpc")  # own leader: not nmpc
+    assert isinstance(policies["leader"], LeaderStudentPolicy)
+    from stable_baselines3 import PPO
+
+    model = PPO.load(out / "leader_policy.zip", device="cpu")
+    obs, _ = env.reset(seed=3)
+    x = LeaderFeatures(env.observation_layout("leader"))(obs["leader"])
+    expected = np.clip(bc.numpy_actor(model)(x), -1, 1).astype(np.float32)
+    assert np.array_equal(policies["leader"](obs["leader"]), expected)
+    pd = controllers.make_policies("pd", env, leader="pd")
+    assert np.array_equal(policies["follower_1"](obs["follower_1"]), pd["follower_1"](obs["follower_1"]))
+    with pytest.raises(ValueError, match="leader policy, not a follower policy"):
+        controllers.make_policies("distilled", env, str(out / "leader_policy.zip"), leader="pd")
+    with pytest.raises(FileNotFoundError, match="leader_policy.zip"):
+        controllers.make_policies("distilled-team", env, str(tmp_path), leader="pd")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--agent", "team", "--algorithm", "bc"], "is distilled with --algorithm dagger"),
+    (["--agent", "follower", "--followers", "pd"], "--followers is for --agent leader|team"),
+    (["--agent", "leader", "--followers", "nosuch"], "unknown controller 'nosuch'"),
+])
+def test_imitate_rejects_a_team_it_cannot_build(tmp_path, args, message):
+    from click.testing import CliRunner
+
+    from baselines.imitation.commands import imitate_command
+
+    res = CliRunner().invoke(imitate_command, [*args, "--expert", "pd", "--out", str(tmp_path / "run")])
+    assert res.exit_code == 2 and message in res.output, res.output
+
+
+def test_the_shipped_distilled_team_flies_the_formation_and_tracks_the_reference():
+    """The shipped ``distilled-team`` (the NMPC leader distilled, beside the distilled followers) on two nominal
+    evaluation starts: 200 steps (10 s) without a termination, every follower closing in on its slot, and the learned
+    leader tracking eq. 19's reference velocity over the last 5 s within 1 cm/s."""
+    pytest.importorskip("stable_baselines3")
+    from baselines.imitation.team import LeaderStudentPolicy
+    from baselines.rollout import run_episode
+
+    env = formation_env.parallel_env("paper-2", max_cycles=200)
+    policies = controllers.make_policies("distilled-team", env, leader="pd")
+    assert isinstance(policies["leader"], LeaderStudentPolicy)
+    for seed in (1_000_000, 1_000_003):
+        trajectory = run_episode(env, policies, seed=seed)
+        assert trajectory.termination_reason == "", (seed, trajectory.termination_reason)
+        assert np.all(trajectory.formation_error[-1] < 0.5 * trajectory.formation_error[0]), seed
+        assert np.max(trajectory.velocity_error[-100:, 0]) < 0.01, seed

@@ -23,7 +23,7 @@ import numpy as np
 
 from baselines.ppo.fit import fit_policy  # noqa: F401  (the student's fit: bc.fit_policy)
 from baselines.ppo.policy import NumpyActor, save_policy
-from baselines.training.features import FollowerFeatures
+from baselines.training.features import FollowerFeatures, LeaderFeatures
 
 META_FORMAT = 1
 
@@ -34,7 +34,8 @@ def imitation_loss(actor: Callable[[np.ndarray], np.ndarray], x: np.ndarray, y: 
     return float(np.mean((np.clip(actor(np.asarray(x)), -1.0, 1.0) - np.asarray(y)) ** 2))
 
 
-def make_student(features: FollowerFeatures, net_arch: Sequence[int] = (128, 128), activation: str = "tanh",
+def make_student(features: FollowerFeatures | LeaderFeatures, net_arch: Sequence[int] = (128, 128),
+                 activation: str = "tanh",
                  seed: int = 0) -> Any:
     """An SB3 ``PPO`` model (the defaults of ``TrainConfig`` but ``net_arch`` / ``activation``) whose actor is the
     student: observation space ``features.space``, action box [-1, 1]^4. Its env is a placeholder with those spaces
@@ -67,13 +68,15 @@ def numpy_actor(model: Any) -> NumpyActor:
 
 
 def save_student(model: Any, path: str | Path, scenario: str, leader: str, features: str, activation: str,
-                 training: dict) -> Path:
-    """Save the student as a policy file of ``baselines.ppo.policy`` (metadata ``imitation``: how it was trained)."""
+                 training: dict, agent: str = "follower") -> Path:
+    """Save the student as a policy file of ``baselines.ppo.policy`` (metadata ``imitation``: how it was trained;
+    ``agent``: ``"follower"`` or ``"leader"``, the policy of ``baselines.imitation.team``)."""
     from baselines.ppo.train import TrainConfig
 
     net_arch = [m.out_features for m in model.policy.mlp_extractor.policy_net if hasattr(m, "out_features")]
-    meta = {"format": META_FORMAT, "features": features, "scenario": scenario, "leader": leader, "timesteps": 0,
-            "normalize_obs": False, "clip_obs": 10.0, "imitation": training,
-            "train_config": asdict(TrainConfig(scenario=scenario, net_arch=net_arch, features=features,
-                                                activation=activation))}
+    meta = {"format": META_FORMAT, "agent": agent, "features": features, "scenario": scenario, "leader": leader,
+            "timesteps": 0, "normalize_obs": False, "clip_obs": 10.0, "imitation": training}
+    if agent == "follower":  # the settings a PPO fine-tune of it starts from (TrainConfig trains followers)
+        meta["train_config"] = asdict(TrainConfig(scenario=scenario, net_arch=net_arch, features=features,
+                                                  activation=activation))
     return save_policy(model, path, meta)

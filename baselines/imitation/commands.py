@@ -88,8 +88,12 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 @click.command("imitate")
 @click.option("--expert", default="nmpc", show_default=True, help="Leading controller used as the expert (labels).")
 @click.option("--algorithm", type=click.Choice(["bc", "dagger"]), default="dagger", show_default=True)
-@click.option("--agent", type=click.Choice(["follower"]), default="follower", show_default=True,
-              help="What is distilled (the follower policy, shared by every follower).")
+@click.option("--agent", type=click.Choice(["follower", "leader", "team"]), default="follower", show_default=True,
+              help="What is distilled: the follower policy (shared by every follower); the leader (dagger), its "
+              "followers flown by --followers; or a team: the leader beside the distilled followers (dagger).")
+@click.option("--followers", default=None,
+              help="--agent leader|team: the controller flying the followers in the rollouts and in the team, name "
+              "or name:PATH (default: leader: the expert's followers; team: distilled, the shipped follower).")
 @click.option("--leader", default="nmpc", show_default=True, help="dagger: leading controller flying the leader.")
 @click.option("--scenario", default="paper-2", show_default=True, callback=check_scenario)
 @click.option("--conditions", default="nominal,random-start,random-path", show_default=True,
@@ -111,18 +115,19 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 @click.option("--time-budget", type=click.FloatRange(min=0.0, min_open=True), default=None,
               help="dagger: stop after the iteration that passes this many seconds.")
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
-def imitate_command(expert, algorithm, agent, leader, scenario, conditions, dataset, iterations, n_envs, beta,
-                    max_cycles, epochs, net_arch, activation, seed, time_budget, out):
-    """Distil an expert (the NMPC) into an SB3 follower policy: behaviour cloning or DAgger; writes RUN/policy.zip."""
+def imitate_command(expert, algorithm, agent, followers, leader, scenario, conditions, dataset, iterations, n_envs,
+                    beta, max_cycles, epochs, net_arch, activation, seed, time_budget, out):
+    """Distil an expert (the NMPC) into an SB3 policy: behaviour cloning or DAgger of the followers (RUN/policy.zip),
+    or DAgger of the leader (RUN/leader_policy.zip and RUN/team.json, flown by distilled-team:RUN)."""
     import torch
 
     import formation_env
     from baselines import controllers
     from baselines.imitation import bc
-    from baselines.imitation.dagger import DaggerConfig, dagger
+    from baselines.imitation import team as team_lib
+    from baselines.imitation.dagger import DaggerConfig, dagger, student_features
     from baselines.imitation.demos import follower_samples, read_config
     from baselines.suite import select_conditions
-    from baselines.training.features import FollowerFeatures
 
     torch.set_num_threads(1)
     try:
@@ -136,13 +141,27 @@ def imitate_command(expert, algorithm, agent, leader, scenario, conditions, data
         controllers.get_leader(leader)
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from exc
+    learns_leader = agent in ("leader", "team")
+    if learns_leader and algorithm != "dagger":
+        raise click.UsageError(f"--agent {agent} is distilled with --algorithm dagger (the demonstrations' BC is for "
+                               "the followers)")
+    if followers is not None and not learns_leader:
+        raise click.UsageError("--followers is for --agent leader|team (the follower student flies the followers)")
+    if learns_leader:
+        followers = followers or ("distilled" if agent == "team" else expert)
+        try:
+            controllers.get(followers.partition(":")[0])
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--followers") from exc
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     first = select_conditions(conditions.split(","))[0]
     env = formation_env.parallel_env(scenario, max_cycles=max_cycles, **first.env_options)
-    features = FollowerFeatures(env.observation_layout(env.possible_agents[1]), "relative")
+    features = student_features(env, "leader" if learns_leader else "follower")
     env.close()
     model = bc.make_student(features, arch, activation, seed=seed)
+    policy_path = out / (team_lib.LEADER_POLICY if learns_leader else "policy.zip")
+    feature_kind = "leader" if learns_leader else "relative"
     training: dict = {"algorithm": algorithm, "expert": expert, "agent": agent, "command": _command_line(),
                       "net_arch": list(arch), "activation": activation}
     if algorithm == "bc":
@@ -163,22 +182,28 @@ def imitate_command(expert, algorithm, agent, leader, scenario, conditions, data
     else:
         cfg = DaggerConfig(scenario=scenario, conditions=tuple(c.strip() for c in conditions.split(",") if c.strip()),
                            iterations=iterations, n_envs=n_envs, beta=beta, max_cycles=max_cycles, seed=seed,
-                           epochs=epochs, time_budget=time_budget)
-        training.update(config=dict(cfg.__dict__), leader=leader)
+                           epochs=epochs, time_budget=time_budget, agent="leader" if learns_leader else "follower",
+                           followers=followers if learns_leader else None)
+        training.update(config=dict(cfg.__dict__), leader=expert if learns_leader else leader)
+        if learns_leader:
+            training["team"] = team_lib.write_team(out, followers, controllers.policy_file(followers))
 
         def save(i: int, row: dict) -> None:
-            bc.save_student(model, out / "policy.zip", scenario, leader, "relative", activation,
-                            {**training, "iterations_done": i + 1, "wall_s": time.time() - start})
+            bc.save_student(model, policy_path, scenario, training["leader"], feature_kind, activation,
+                            {**training, "iterations_done": i + 1, "wall_s": time.time() - start},
+                            agent="leader" if learns_leader else "follower")
 
         try:
             history = dagger(cfg, model, expert=expert, leader=leader, log=lambda m: click.echo(m, err=True),
                              on_iteration=save, data_path=out / "dagger_data.npz")
         except KeyboardInterrupt:
-            click.echo(f"interrupted; the policy of the last finished iteration is in {out / 'policy.zip'}", err=True)
+            click.echo(f"interrupted; the policy of the last finished iteration is in {policy_path}", err=True)
             sys.exit(130)
         _write_csv(out / "dagger.csv", history)
         training["history"] = history
     training["wall_s"] = time.time() - start
-    path = bc.save_student(model, out / "policy.zip", scenario, leader, "relative", activation, training)
+    path = bc.save_student(model, policy_path, scenario, training.get("leader", leader), feature_kind, activation,
+                           training, agent="leader" if learns_leader else "follower")
     (out / "imitation.json").write_text(json.dumps(training, indent=1, default=float))
-    click.echo(f"policy: {path} ({training['wall_s']:.0f} s); evaluate with --controllers distilled:{path}")
+    name = f"distilled-team:{out}" if learns_leader else f"distilled:{path}"
+    click.echo(f"policy: {path} ({training['wall_s']:.0f} s); evaluate with --controllers {name}")

@@ -7,9 +7,15 @@ Iteration i flies the mixture policy pi_i = beta_i pi* + (1 - beta_i) pi_hat_i o
 (a draw of this run's seeded generator), the student's otherwise. The expert labels *every* visited state, whoever
 acted: the labels are aggregated over all iterations and the student is refitted on them (``bc.fit_policy``).
 
-The learner flies ``formation_env.vector_env`` (E formations per condition); the leader of each formation is a fixed
-leading controller (``leader``). Each formation has its own expert policies (``make_fixed_policies(expert, env)``,
-e.g. the NMPC's follower policies, which act from one follower's observation, ``baselines.nmpc.policies``), called
+The learner flies ``formation_env.vector_env`` (E formations per condition). ``agent="follower"`` (the default): the
+student is the shared follower policy and the leader of each formation is a fixed leading controller (``leader``).
+``agent="leader"`` (``rollout_leader``): the student is the leader, which sees its own observation (the reference
+velocity v_hat_L of eq. 19 and its preview, the followers' range and bearing, eqs. 5-7), through
+``LeaderFeatures``; the expert's leader (the NMPC leader of eqs. 11-15) labels its states, and the followers are flown
+by a fixed controller (``followers``: the expert's own followers, or e.g. the distilled follower policy).
+
+Each formation has its own expert policies (``make_fixed_policies(expert, env)``, e.g. the NMPC's follower policies,
+which act from one follower's observation, ``baselines.nmpc.policies``), called
 in every step on the observation the learner sees, so a stateful expert (warm starts, dead reckoning) follows the
 learner's trajectory; they are reset when their formation's episode ends. Expert labelling is done in this process
 (the NMPC solves one follower in well under a millisecond on an idle core; worker processes did not pay on the shared
@@ -31,9 +37,10 @@ import numpy as np
 
 from baselines.imitation.bc import fit_policy, numpy_actor
 from baselines.imitation.seeds import DAGGER_SEED_BASE, check_training_seeds
-from baselines.training.features import FollowerFeatures
+from baselines.training.features import FollowerFeatures, LeaderFeatures
 
 PolicyFactory = Callable[[Any], dict]
+AGENTS = ("follower", "leader")
 
 
 @dataclass(frozen=True)
@@ -53,6 +60,9 @@ class DaggerConfig:
             15 epochs of it left the student near the hover policy, flipping in 14 steps).
         batch_size, learning_rate: of the fits (Adam).
         time_budget: [s] stop after the iteration that passes this wall time (None: no limit).
+        agent: ``"follower"`` (the shared follower policy learns) or ``"leader"`` (the leader learns).
+        followers: ``agent="leader"``: the controller flying the followers, ``name`` or ``name:PATH`` of the registry
+            (None: the expert's followers).
     """
 
     scenario: str = "paper-2"
@@ -67,8 +77,15 @@ class DaggerConfig:
     batch_size: int = 512
     learning_rate: float = 1e-3
     time_budget: float | None = None
+    agent: str = "follower"
+    followers: str | None = None
 
     def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"DaggerConfig.agent must be one of {AGENTS}, got {self.agent!r}")
+        if self.followers is not None and self.agent != "leader":
+            raise ValueError(f"DaggerConfig.followers is for agent='leader' (the followers' controller), got "
+                             f"followers={self.followers!r} with agent={self.agent!r}")
         for name in ("iterations", "n_envs", "epochs", "batch_size", "min_updates"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -176,10 +193,68 @@ def rollout(venv: Any, single: Any, student: Callable[[np.ndarray], np.ndarray],
                                                         "follower")), steps, termination)
 
 
+def rollout_leader(venv: Any, single: Any, student: Callable[[np.ndarray], np.ndarray], expert: str | PolicyFactory,
+                   followers: str | PolicyFactory | None, features: LeaderFeatures, beta: float, seed: int,
+                   rng: np.random.Generator) -> Rollout:
+    """Fly one episode in each formation of ``venv`` with the mixture policy for the *leader* and label every leader
+    step with the expert's leader (its NMPC, eqs. 11-15, called on the observation the learner sees).
+
+    Args:
+        venv, single, student, expert, beta, seed, rng: as ``rollout`` (``student``: ``LeaderFeatures`` (n, F) ->
+            actions (n, 4)).
+        followers: who flies the followers (``follower_policies``); None: the expert's own followers.
+        features: ``LeaderFeatures`` of the leader's observation.
+
+    Returns a ``Rollout`` whose rows are leader steps (``follower`` is -1).
+    """
+    from baselines.training.fixed import follower_policies, make_fixed_policies, reset_policy
+
+    n_env, agents = venv.num_envs, list(single.possible_agents)
+    experts = [make_fixed_policies(expert, single) for _ in range(n_env)]
+    flyers = [{a: e[a] for a in agents[1:]} if followers is None else follower_policies(followers, single)
+              for e in experts]
+    for e in range(n_env):
+        for p in (experts[e]["leader"], *flyers[e].values()):
+            reset_policy(p)
+    obs, _ = venv.reset(seed=seed)
+    running = np.ones(n_env, dtype=bool)
+    steps = np.zeros(n_env, dtype=np.int64)
+    termination = np.zeros(n_env, dtype=np.int64)
+    rows: dict[str, list] = {k: [] for k in ("x", "y", "obs", "executed", "expert", "formation")}
+    while running.any():
+        live = np.flatnonzero(running)
+        raw = obs["leader"][live]
+        x = features(raw)
+        student_actions = np.clip(student(x), -1.0, 1.0).astype(np.float32)
+        labels = np.stack([experts[e]["leader"](obs["leader"][e]) for e in live]).astype(np.float32)
+        actions = {"leader": np.zeros((n_env, 4), np.float32), "followers": np.zeros((n_env, len(agents) - 1, 4),
+                                                                                       np.float32)}
+        for e in live:
+            for j, agent in enumerate(agents[1:]):
+                actions["followers"][e, j] = flyers[e][agent](obs["followers"][e, j])
+        use_expert = rng.random(len(live)) < beta
+        executed = np.where(use_expert[:, None], labels, student_actions)
+        actions["leader"][live] = executed
+        for key, value in (("x", x), ("y", labels), ("obs", raw.astype(np.float32)), ("executed", executed),
+                           ("expert", use_expert), ("formation", live)):
+            rows[key].append(value)
+        obs, _, terminated, truncated, infos = venv.step(actions)
+        steps[live] += 1
+        done = (terminated | truncated) & running
+        for e in np.flatnonzero(done):
+            termination[e] = int(infos["final_info"]["termination_reason"][e]) if "final_info" in infos else 0
+            running[e] = False
+    out = {k: np.concatenate(v) for k, v in rows.items()}
+    return Rollout(out["x"], out["y"], out["obs"], out["executed"], out["expert"], out["formation"],
+                   np.full(len(out["x"]), -1), steps, termination)
+
+
 def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", leader: str | PolicyFactory = "nmpc",
            features: str = "relative", log: Callable[[str], None] = print,
            on_iteration: Callable[[int, dict], None] | None = None, data_path: str | Path | None = None) -> list[dict]:
-    """Run DAgger on ``model`` (an SB3 model from ``bc.make_student``; its actor is refitted in place).
+    """Run DAgger on ``model`` (an SB3 model from ``bc.make_student`` over ``student_features(env, cfg.agent)``; its
+    actor is refitted in place). ``cfg.agent == "leader"``: the leader learns (``rollout_leader``, followers flown by
+    ``cfg.followers``) and ``leader`` is not used; ``"follower"``: the followers learn behind ``leader``.
 
     ``data_path``: the aggregated data (features ``x``, expert labels ``y``) is saved there after every iteration
     (``.npz``, atomically), so a policy can be refitted on it without flying again.
@@ -192,8 +267,7 @@ def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", 
     conditions = select_conditions(list(cfg.conditions))
     rng = np.random.default_rng(cfg.seed)
     envs = [_build_env(cfg.scenario, cfg.n_envs, cfg.max_cycles, c.env_options) for c in conditions]
-    layout = envs[0][1].observation_layout(envs[0][1].possible_agents[1])
-    feats = FollowerFeatures(layout, features)
+    feats = student_features(envs[0][1], cfg.agent, features)
     data_x: list[np.ndarray] = []
     data_y: list[np.ndarray] = []
     history: list[dict] = []
@@ -205,7 +279,11 @@ def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", 
             it_start = time.time()
             new_x, new_y, crashes, steps = [], [], 0, 0
             for c, (venv, single) in enumerate(envs):
-                ro = rollout(venv, single, actor, expert, leader, feats, beta, cfg.rollout_seed(i, c), rng)
+                if cfg.agent == "leader":
+                    ro = rollout_leader(venv, single, actor, expert, cfg.followers, feats, beta,
+                                        cfg.rollout_seed(i, c), rng)
+                else:
+                    ro = rollout(venv, single, actor, expert, leader, feats, beta, cfg.rollout_seed(i, c), rng)
                 new_x.append(ro.x)
                 new_y.append(ro.y)
                 crashes += int(np.count_nonzero(ro.termination))
@@ -242,6 +320,13 @@ def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", 
             venv.close()
             single.close()
     return history
+
+
+def student_features(env: Any, agent: str, kind: str = "relative") -> FollowerFeatures | LeaderFeatures:
+    """The student's input map on ``env``: ``FollowerFeatures(kind)`` of a follower, or ``LeaderFeatures``."""
+    if agent == "leader":
+        return LeaderFeatures(env.observation_layout("leader"))
+    return FollowerFeatures(env.observation_layout(env.possible_agents[1]), kind)
 
 
 def config_dict(cfg: DaggerConfig) -> dict:

@@ -203,6 +203,9 @@ def make_ppo_policies(env: Any, path: str | Path | None = None, leader: Any = No
         raise TypeError(f"make_ppo_policies: leader must be a factory env -> policy, got the name {leader!r}; for a "
                         f"leader by name use baselines.controllers.make_policies('ppo', env, path, leader={leader!r})")
     model, meta = load_policy(path)
+    if meta.get("agent", "follower") != "follower":
+        raise ValueError(f"{resolve_path(path)} is a {meta['agent']} policy, not a follower policy (a distilled "
+                         "leader flies in a team: distilled-team:RUN)")
     base = getattr(env, "unwrapped", env)
     followers = base.possible_agents[1:]
     features = FollowerFeatures(base.observation_layout(followers[0]), meta.get("features", "relative"))

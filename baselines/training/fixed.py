@@ -40,3 +40,14 @@ def reset_policy(policy: Any) -> None:
     reset = getattr(policy, "reset", None)
     if reset is not None:
         reset()
+
+
+def follower_policies(spec: str | PolicyFactory, env: Any) -> dict:
+    """The follower policies of ``spec`` on ``env``: a factory ``env -> {agent: policy}`` or a registry name
+    ``name`` / ``name:PATH`` (``baselines.controllers``; the leader it would pair with is not used)."""
+    if callable(spec):
+        policies = spec(env)
+    else:
+        name, _, path = spec.partition(":")
+        policies = controllers.make_policies(name, env, path or None, leader="hover")
+    return {a: policies[a] for a in env.possible_agents[1:]}
