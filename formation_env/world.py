@@ -228,6 +228,8 @@ class FormationWorld:
         self._all_rows = np.arange(b)
         self._bounds = STATE_BOUNDS
         self._pack_arena()
+        # the output arrays' (name, shape, dtype), fixed for this world: every step allocates them anew
+        self._output_layout = tuple((a.name, self.shape_of(a), a.dtype) for a in OUTPUT_ARRAYS)
         self._allocate_outputs()
 
     def _pack_arena(self) -> None:
@@ -301,13 +303,13 @@ class FormationWorld:
 
     def _allocate_outputs(self, alloc=np.zeros) -> None:
         """New output arrays (``alloc``: ``np.empty`` where the next kernel writes every entry)."""
-        for array in OUTPUT_ARRAYS:  # WORLD_ARRAYS
-            setattr(self, array.name, alloc(self.shape_of(array), dtype=array.dtype))
+        for name, shape, dtype in self._output_layout:  # OUTPUT_ARRAYS, shapes computed once (``shape_of``)
+            setattr(self, name, alloc(shape, dtype=dtype))
 
     def shape_of(self, array: WorldArray) -> tuple[int, ...]:
         """The shape of a declared array (``WORLD_ARRAYS``) in this world."""
         b, m = self.n_formations, self.n_followers
-        dims = {"B": b, "M": m, "A": m + 1, "BA": b * (m + 1), "H": self.config.comm.delay_steps + 1,
+        dims = {"B": b, "M": m, "A": m + 1, "BA": b * (m + 1), "H": self._comm.delay_steps + 1,
                 "D_L": self.builder.leader.size, "D_F": self.builder.follower.size}
         return tuple(dims[axis] if isinstance(axis, str) else axis for axis in array.shape)
 
