@@ -7,7 +7,7 @@ import pytest
 
 import formation_env
 from formation_env.termination import TERMINATION_REASONS
-from formation_env.world import PARALLEL_MIN_FORMATIONS, FormationWorld
+from formation_env.world import PARALLEL_MIN_FORMATIONS, WORLD_ARRAYS, FormationWorld
 
 
 def fingerprint(scenario, seed, n_steps, scale, **kw):
@@ -103,3 +103,24 @@ def test_the_kernels_arrays_stay_views_of_the_arena_through_resets_and_steps():
     before = w.metrics[1, 1, 2]
     venv.step({"leader": np.zeros((3, 4)), "followers": np.zeros((3, 2, 4))})
     assert w.metrics[1, 1, 2] > before + 0.3  # its formation error jumped
+
+
+def test_a_step_builds_no_config_part_and_keeps_the_declared_output_shapes(monkeypatch):
+    """The output arrays are allocated anew every step (copy=True) in the shapes computed once: a step that rebuilt
+    ``EnvConfig.comm`` (a validated ``CommConfig``) per array cost most of the world's Python time at E = 1."""
+    from formation_env.communication import CommConfig
+    from formation_env.world import OUTPUT_ARRAYS
+
+    venv = formation_env.vector_env("paper-2", 2, seed=0, max_cycles=3, message_delay=2)
+    venv.reset()
+    built = []
+    monkeypatch.setattr(CommConfig, "__post_init__", lambda self: built.append(self))
+    old = venv.world.leader_obs
+    for _ in range(4):  # through an autoreset
+        venv.step({"leader": np.zeros((2, 4)), "followers": np.zeros((2, 2, 4))})
+    assert built == []
+    w = venv.world
+    history = next(a for a in WORLD_ARRAYS if a.name == "history")
+    assert w.leader_obs is not old and w.history.shape == w.shape_of(history) == (2, 3, w.history.shape[2])
+    for array in OUTPUT_ARRAYS:
+        assert getattr(w, array.name).shape == w.shape_of(array) and getattr(w, array.name).dtype == array.dtype
