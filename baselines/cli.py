@@ -176,11 +176,11 @@ def bench_suite(quick: bool, controllers: str | None, conditions: str | None, ep
 
 @bench.command("torchrl")
 @click.option("--seconds", default=8.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
-              help="Timing budget per batch size (both sides, alternating).")
+              help="Timing budget per batch size and gc setting (all sides, alternating).")
 @click.option("--scenario", default="paper-2", show_default=True, help="Built-in scenario.")
 def bench_torchrl(seconds: float, scenario: str) -> None:
     """Agent-steps/s of the native TorchRL env's rollout against the bare vector_env step at E = 1 and 1024, and
-    their ratio, in the same run (needs the torchrl extra)."""
+    their ratio, in the same run: with the default gc, then after one gc.freeze() (needs the torchrl extra)."""
     try:
         from baselines.bench_torchrl import run_torchrl_bench
 
