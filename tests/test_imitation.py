@@ -330,6 +330,22 @@ def test_the_shipped_distilled_follower_survives_the_starts_its_predecessor_flip
         assert np.all(trajectory.formation_error[-1] < trajectory.formation_error[0]), seed
 
 
+
+def test_the_shipped_distilled_follower_recovers_from_random_starts_its_predecessor_flipped_from():
+    """The shipped ``distilled`` policy behind the NMPC leader from two random starts (yaw up to 180 deg) of the
+    suite's evaluation seeds, from which the policy it replaced flipped within 12 and 11 steps (seeds 1,000,003 and
+    1,000,011): 150 steps (7.5 s) without a termination, the followers closing in on their slots."""
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("casadi")
+    from baselines.rollout import run_episode
+
+    env = formation_env.parallel_env("paper-2", max_cycles=150, random_start=True)
+    policies = controllers.make_policies("distilled", env, leader="nmpc")
+    for seed in (1_000_003, 1_000_011):
+        trajectory = run_episode(env, policies, seed=seed)
+        assert trajectory.termination_reason == "", (seed, trajectory.termination_reason)
+        assert np.all(trajectory.formation_error[-1] < trajectory.formation_error[0]), seed
+
 # ------------------------------------------------------------------------------------------ the leader and the team
 
 
