@@ -199,6 +199,29 @@ def test_relative_features_from_local_observation():
         feats(np.zeros(3))
 
 
+def test_relative_leader_features_add_the_broadcast_leader_attitude_and_rates():
+    """``relative-leader`` = ``relative`` and the broadcast w_q_L (sign fixed, w >= 0) and w_omega_L of eq. 8, read
+    from the follower's own observation (a leader that rolls and spins, so the entries are not the hover ones)."""
+    env = formation_env.parallel_env("paper-2")
+    obs, _ = env.reset(seed=1)
+    for _ in range(3):
+        actions = {a: np.zeros(4, np.float32) for a in env.agents}
+        actions["leader"] = np.array([0.0, 0.3, -0.2, 0.4], np.float32)
+        obs, *_ = env.step(actions)
+    layout = env.observation_layout("follower_1")
+    plain, aware = FollowerFeatures(layout), FollowerFeatures(layout, "relative-leader")
+    o = obs["follower_1"].copy()
+    o[layout.slices["w_q_L"]] *= -1.0  # the same attitude with the other sign
+    f = aware(o)
+    assert aware.size == 34 and f.shape == (34,) and aware.space.shape == (34,)
+    np.testing.assert_array_equal(f[:27], plain(o))
+    q_l = obs["follower_1"][layout.slices["w_q_L"]]
+    np.testing.assert_allclose(f[27:31], q_l if q_l[3] >= 0 else -q_l, atol=1e-7)
+    omega_l = obs["follower_1"][layout.slices["w_omega_L"]]
+    assert np.abs(omega_l).max() > 1e-3
+    np.testing.assert_allclose(f[31:34], omega_l, atol=1e-7)
+    np.testing.assert_array_equal(aware(np.stack([o, o]))[1], f)
+
 def test_vecenv_reward_of_a_running_formation_when_another_one_ends():
     """The shaped reward's formation-error term of a formation that goes on uses its own error of the step, not the
     zero rows that ``final_info`` holds for the formations that did not end."""

@@ -110,13 +110,16 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
               help="Epochs of each fit (dagger: of each refit on the aggregated data).")
 @click.option("--net-arch", default="128,128", show_default=True, help="Hidden layer sizes of the student.")
 @click.option("--activation", type=click.Choice(["tanh", "relu", "elu"]), default="tanh", show_default=True)
+@click.option("--features", type=click.Choice(["relative", "relative-leader"]), default="relative", show_default=True,
+              help="The follower student's input (baselines.training.features; relative-leader adds the broadcast "
+              "leader attitude and body rates). The leader's student always uses LeaderFeatures.")
 @click.option("--seed", type=click.IntRange(min=0, max=TRAINING_SEED_LIMIT - 1), default=DAGGER_SEED_BASE,
               show_default=True, help="dagger: first rollout seed; the seed of the fits.")
 @click.option("--time-budget", type=click.FloatRange(min=0.0, min_open=True), default=None,
               help="dagger: stop after the iteration that passes this many seconds.")
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
 def imitate_command(expert, algorithm, agent, followers, leader, scenario, conditions, dataset, iterations, n_envs,
-                    beta, max_cycles, epochs, net_arch, activation, seed, time_budget, out):
+                    beta, max_cycles, epochs, net_arch, activation, features, seed, time_budget, out):
     """Distil an expert (the NMPC) into an SB3 policy: behaviour cloning or DAgger of the followers (RUN/policy.zip),
     or DAgger of the leader (RUN/leader_policy.zip and RUN/team.json, flown by distilled-team:RUN)."""
     import torch
@@ -157,13 +160,13 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
     start = time.time()
     first = select_conditions(conditions.split(","))[0]
     env = formation_env.parallel_env(scenario, max_cycles=max_cycles, **first.env_options)
-    features = student_features(env, "leader" if learns_leader else "follower")
+    feature_kind = "leader" if learns_leader else features
+    features = student_features(env, "leader" if learns_leader else "follower", feature_kind)
     env.close()
     model = bc.make_student(features, arch, activation, seed=seed)
     policy_path = out / (team_lib.LEADER_POLICY if learns_leader else "policy.zip")
-    feature_kind = "leader" if learns_leader else "relative"
     training: dict = {"algorithm": algorithm, "expert": expert, "agent": agent, "command": _command_line(),
-                      "net_arch": list(arch), "activation": activation}
+                      "net_arch": list(arch), "activation": activation, "features": feature_kind}
     if algorithm == "bc":
         if dataset is None:
             raise click.UsageError("--algorithm bc needs --dataset DIR (a folder of `formation-env demos`)")
@@ -194,8 +197,9 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
                             agent="leader" if learns_leader else "follower")
 
         try:
-            history = dagger(cfg, model, expert=expert, leader=leader, log=lambda m: click.echo(m, err=True),
-                             on_iteration=save, data_path=out / "dagger_data.npz")
+            history = dagger(cfg, model, expert=expert, leader=leader, features=feature_kind,
+                             log=lambda m: click.echo(m, err=True), on_iteration=save,
+                             data_path=out / "dagger_data.npz")
         except KeyboardInterrupt:
             click.echo(f"interrupted; the policy of the last finished iteration is in {policy_path}", err=True)
             sys.exit(130)

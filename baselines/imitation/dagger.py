@@ -199,13 +199,16 @@ def rollout_leader(venv: Any, single: Any, student: Callable[[np.ndarray], np.nd
     """Fly one episode in each formation of ``venv`` with the mixture policy for the *leader* and label every leader
     step with the expert's leader (its NMPC, eqs. 11-15, called on the observation the learner sees).
 
+    ``venv``, ``single``, ``expert``, ``beta``, ``seed`` and ``rng`` are as in ``rollout``; ``student`` maps
+    ``LeaderFeatures`` (n, F) to actions (n, 4).
+
     Args:
-        venv, single, student, expert, beta, seed, rng: as ``rollout`` (``student``: ``LeaderFeatures`` (n, F) ->
-            actions (n, 4)).
-        followers: who flies the followers (``follower_policies``); None: the expert's own followers.
+        followers: who flies the followers (``baselines.training.fixed.follower_policies``); None: the expert's
+            own followers.
         features: ``LeaderFeatures`` of the leader's observation.
 
-    Returns a ``Rollout`` whose rows are leader steps (``follower`` is -1).
+    Returns:
+        A ``Rollout`` whose rows are leader steps (``follower`` is -1).
     """
     from baselines.training.fixed import follower_policies, make_fixed_policies, reset_policy
 

@@ -20,6 +20,11 @@ Follower features (``FollowerFeatures``): two feature sets, selected by name and
 
   ``R`` is the follower's own attitude (from its own ``q``). When the leader is not visible, ``d_FL`` and
   ``beta_FL`` are 0, so ``e_in`` and ``e_body`` become ``chi_hat_FL`` and the ``visible`` flag says why.
+* ``"relative-leader"``: ``relative`` and, from the leader's broadcast w_L (eq. 8), the leader's attitude and body
+  rates, from which its acceleration can be read (its thrust tilts with it, eq. 1)::
+
+      q_L         4  broadcast leader attitude w_q_L (x, y, z, w), sign fixed so that w >= 0
+      omega_L     3  broadcast leader body rates w_omega_L                                          / 1 rad/s
 
 Leader features (``LeaderFeatures``, the learned leader of ``baselines.rllib``; 16 + 3 N + 4 M numbers)::
 
@@ -49,13 +54,15 @@ from gymnasium import spaces
 from formation_env.dynamics import _rotation_row
 from formation_env.observations import ObservationLayout
 
-FEATURE_SETS = ("relative", "raw")
+FEATURE_SETS = ("relative", "raw", "relative-leader")
 CLIP = 10.0
 POS_SCALE, VEL_SCALE, RATE_SCALE, AGE_SCALE = 0.25, 0.1, 1.0, 10.0
 
 
 _FIELDS = ("v", "q", "omega", "chi_hat_FL", "d_FL", "beta_FL", "visible_L", "w_v_L", "w_v_hat_L", "message_age")
 RELATIVE_SIZE = 27
+LEADER_EXTRA_SIZE = 7
+"""``relative-leader``: the broadcast leader attitude (4) and body rates (3) after the 27 ``relative`` features."""
 
 
 @numba.njit(cache=True)
@@ -126,7 +133,10 @@ class FollowerFeatures:
         if missing:
             raise ValueError(f"follower layout lacks the field(s) {missing}")
         self._idx = np.array([slices[f].start for f in _FIELDS], dtype=np.int64)
-        self.size = layout.size if kind == "raw" else RELATIVE_SIZE
+        if kind == "relative-leader" and not {"w_q_L", "w_omega_L"} <= set(slices):
+            raise ValueError("follower layout lacks the broadcast leader attitude (w_q_L, w_omega_L)")
+        self.size = {"raw": layout.size, "relative": RELATIVE_SIZE,
+                     "relative-leader": RELATIVE_SIZE + LEADER_EXTRA_SIZE}[kind]
         self.space = spaces.Box(-CLIP, CLIP, (self.size,), np.float32)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -140,7 +150,18 @@ class FollowerFeatures:
         else:
             out = np.empty((rows.shape[0], RELATIVE_SIZE), dtype=np.float32)
             _relative_rows(np.ascontiguousarray(rows, dtype=np.float64), self._idx, out)
+            if self.kind == "relative-leader":
+                out = np.concatenate([out, self._leader_rows(rows)], axis=1)
         return out[0] if single else out
+
+    def _leader_rows(self, rows: np.ndarray) -> np.ndarray:
+        """The broadcast leader attitude (sign fixed, w >= 0) and body rates / RATE_SCALE, (n, 7) float32."""
+        s = self.layout.slices
+        q = np.nan_to_num(rows[:, s["w_q_L"]].astype(np.float64))
+        q = np.where(q[:, 3:4] < 0.0, -q, q)
+        omega = rows[:, s["w_omega_L"]].astype(np.float64) / RATE_SCALE
+        extra = np.concatenate([q, omega], axis=1)
+        return np.clip(np.nan_to_num(extra, nan=0.0, posinf=CLIP, neginf=-CLIP), -CLIP, CLIP).astype(np.float32)
 
 
 class LeaderFeatures:
