@@ -128,6 +128,18 @@ def _build_env(scenario: str, n_envs: int, max_cycles: int | None, options: dict
     return venv, single
 
 
+def _step_live(venv: Any, actions: dict, live: np.ndarray, running: np.ndarray, steps: np.ndarray,
+               termination: np.ndarray) -> dict:
+    """Step ``venv``, count the step of the ``live`` formations and stop those whose episode ended (``running``
+    False, ``termination`` its reason code); returns the observations."""
+    obs, _, terminated, truncated, infos = venv.step(actions)
+    steps[live] += 1
+    for e in np.flatnonzero((terminated | truncated) & running):
+        termination[e] = int(infos["final_info"]["termination_reason"][e]) if "final_info" in infos else 0
+        running[e] = False
+    return obs
+
+
 def rollout(venv: Any, single: Any, student: Callable[[np.ndarray], np.ndarray], expert: str | PolicyFactory,
             leader: str | PolicyFactory, features: FollowerFeatures, beta: float, seed: int,
             rng: np.random.Generator) -> Rollout:
@@ -183,12 +195,7 @@ def rollout(venv: Any, single: Any, student: Callable[[np.ndarray], np.ndarray],
         rows["expert"].append(use_expert.reshape(-1))
         rows["formation"].append(np.repeat(live, m))
         rows["follower"].append(np.tile(np.arange(m), len(live)))
-        obs, _, terminated, truncated, infos = venv.step(actions)
-        steps[live] += 1
-        done = (terminated | truncated) & running
-        for e in np.flatnonzero(done):
-            termination[e] = int(infos["final_info"]["termination_reason"][e]) if "final_info" in infos else 0
-            running[e] = False
+        obs = _step_live(venv, actions, live, running, steps, termination)
     return Rollout(*(np.concatenate(rows[k]) for k in ("x", "y", "obs", "executed", "expert", "formation",
                                                         "follower")), steps, termination)
 
@@ -241,12 +248,7 @@ def rollout_leader(venv: Any, single: Any, student: Callable[[np.ndarray], np.nd
         for key, value in (("x", x), ("y", labels), ("obs", raw.astype(np.float32)), ("executed", executed),
                            ("expert", use_expert), ("formation", live)):
             rows[key].append(value)
-        obs, _, terminated, truncated, infos = venv.step(actions)
-        steps[live] += 1
-        done = (terminated | truncated) & running
-        for e in np.flatnonzero(done):
-            termination[e] = int(infos["final_info"]["termination_reason"][e]) if "final_info" in infos else 0
-            running[e] = False
+        obs = _step_live(venv, actions, live, running, steps, termination)
     out = {k: np.concatenate(v) for k, v in rows.items()}
     return Rollout(out["x"], out["y"], out["obs"], out["executed"], out["expert"], out["formation"],
                    np.full(len(out["x"]), -1), steps, termination)

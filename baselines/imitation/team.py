@@ -18,13 +18,10 @@ The registry (``baselines.controllers``) builds the team from these files; this 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from baselines.ppo.policy import NumpyActor, read_meta
+from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, read_meta
 from baselines.training.features import LeaderFeatures
 
 LEADER_POLICY = "leader_policy.zip"
@@ -33,29 +30,13 @@ TEAM_FILE = "team.json"
 SHIPPED_TEAM = Path(__file__).resolve().parent / "shipped" / "team"
 
 
-class LeaderStudentPolicy:
-    """``policy(obs) -> action`` for the leader from a distilled actor over ``LeaderFeatures``
-    (``last_stats["solve_time"]``); ``batch(obs (n, D))`` gives the same action per row (stateless)."""
+class LeaderStudentPolicy(PPOFollowerPolicy):
+    """``policy(obs) -> action`` for the leader from a distilled actor over ``LeaderFeatures``: the follower policy's
+    runtime (``last_stats["solve_time"]``; ``batch(obs (n, D))`` gives the same action per row, stateless) with the
+    leader's features."""
 
     def __init__(self, actor: NumpyActor, features: LeaderFeatures) -> None:
-        self.actor = actor
-        self.features = features
-        self.last_stats: dict = {}
-
-    def reset(self) -> None:
-        pass
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        start = time.perf_counter()
-        action = np.clip(self.actor(self.features(obs).astype(np.float64)), -1.0, 1.0).astype(np.float32)
-        self.last_stats = {"solve_time": time.perf_counter() - start}
-        return action
-
-    def batch(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs)
-        if obs.ndim != 2:
-            raise ValueError(f"LeaderStudentPolicy.batch: observations must have shape (n, D), got {obs.shape}")
-        return np.clip(self.actor(self.features(obs).astype(np.float64)), -1.0, 1.0).astype(np.float32)
+        super().__init__(actor, features)
 
 
 def write_team(out: Path, followers: str, source: Path | None) -> dict:
