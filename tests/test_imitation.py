@@ -426,6 +426,8 @@ def test_a_team_run_flies_as_distilled_team_and_its_leader_file_is_refused_as_a_
     (["--agent", "team", "--algorithm", "bc"], "is distilled with --algorithm dagger"),
     (["--agent", "follower", "--followers", "pd"], "--followers is for --agent leader|team"),
     (["--agent", "leader", "--followers", "nosuch"], "unknown controller 'nosuch'"),
+    (["--agent", "team", "--followers", "distilled:/no/such/policy.zip"], "no PPO policy at /no/such/policy.zip"),
+    (["--agent", "team", "--features", "relative-leader"], "--features is the follower student's input"),
 ])
 def test_imitate_rejects_a_team_it_cannot_build(tmp_path, args, message):
     from click.testing import CliRunner

@@ -150,18 +150,24 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
                                "the followers)")
     if followers is not None and not learns_leader:
         raise click.UsageError("--followers is for --agent leader|team (the follower student flies the followers)")
+    if learns_leader and features != "relative":
+        raise click.UsageError(f"--features is the follower student's input; the leader's student (--agent {agent}) "
+                               "uses LeaderFeatures")
+    student_agent = "leader" if learns_leader else "follower"
+    follower_file = None
     if learns_leader:
         followers = followers or ("distilled" if agent == "team" else expert)
         try:
             controllers.get(followers.partition(":")[0])
-        except ValueError as exc:
+            follower_file = controllers.policy_file(followers)
+        except (ValueError, FileNotFoundError) as exc:
             raise click.BadParameter(str(exc), param_hint="--followers") from exc
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     first = select_conditions(conditions.split(","))[0]
     env = formation_env.parallel_env(scenario, max_cycles=max_cycles, **first.env_options)
     feature_kind = "leader" if learns_leader else features
-    features = student_features(env, "leader" if learns_leader else "follower", feature_kind)
+    features = student_features(env, student_agent, feature_kind)
     env.close()
     model = bc.make_student(features, arch, activation, seed=seed)
     policy_path = out / (team_lib.LEADER_POLICY if learns_leader else "policy.zip")
@@ -185,16 +191,16 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
     else:
         cfg = DaggerConfig(scenario=scenario, conditions=tuple(c.strip() for c in conditions.split(",") if c.strip()),
                            iterations=iterations, n_envs=n_envs, beta=beta, max_cycles=max_cycles, seed=seed,
-                           epochs=epochs, time_budget=time_budget, agent="leader" if learns_leader else "follower",
+                           epochs=epochs, time_budget=time_budget, agent=student_agent,
                            followers=followers if learns_leader else None)
         training.update(config=dict(cfg.__dict__), leader=expert if learns_leader else leader)
         if learns_leader:
-            training["team"] = team_lib.write_team(out, followers, controllers.policy_file(followers))
+            training["team"] = team_lib.write_team(out, followers, follower_file)
 
         def save(i: int, row: dict) -> None:
             bc.save_student(model, policy_path, scenario, training["leader"], feature_kind, activation,
                             {**training, "iterations_done": i + 1, "wall_s": time.time() - start},
-                            agent="leader" if learns_leader else "follower")
+                            agent=student_agent)
 
         try:
             history = dagger(cfg, model, expert=expert, leader=leader, features=feature_kind,
@@ -207,7 +213,7 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
         training["history"] = history
     training["wall_s"] = time.time() - start
     path = bc.save_student(model, policy_path, scenario, training.get("leader", leader), feature_kind, activation,
-                           training, agent="leader" if learns_leader else "follower")
+                           training, agent=student_agent)
     (out / "imitation.json").write_text(json.dumps(training, indent=1, default=float))
     name = f"distilled-team:{out}" if learns_leader else f"distilled:{path}"
     click.echo(f"policy: {path} ({training['wall_s']:.0f} s); evaluate with --controllers {name}")
