@@ -420,6 +420,14 @@ def test_a_team_run_flies_as_distilled_team_and_its_leader_file_is_refused_as_a_
         controllers.make_policies("distilled", env, str(out / "leader_policy.zip"), leader="pd")
     with pytest.raises(FileNotFoundError, match="leader_policy.zip"):
         controllers.make_policies("distilled-team", env, str(tmp_path), leader="pd")
+    team_json = (out / "team.json").read_text()
+    (out / "team.json").write_text("{not json")
+    with pytest.raises(ValueError, match="team.json is not a team file"):
+        controllers.make_policies("distilled-team", env, str(out), leader="pd")
+    (out / "team.json").write_text(team_json)
+    (out / "leader_policy.zip").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match="leader_policy.zip is not a complete saved policy"):
+        controllers.make_policies("distilled-team", env, str(out), leader="pd")
 
 
 @pytest.mark.parametrize("args, message", [

@@ -21,7 +21,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, read_meta
+from baselines.ppo.policy import NumpyActor, PPOFollowerPolicy, policy_file_problem, read_meta
 from baselines.training.features import LeaderFeatures
 
 LEADER_POLICY = "leader_policy.zip"
@@ -66,10 +66,16 @@ def load_leader(env: Any, path: str | Path) -> LeaderStudentPolicy:
     """The leader student of a policy file, checked against ``env``'s leader layout."""
     from stable_baselines3 import PPO
 
+    problem = policy_file_problem(path)
+    if problem is not None:
+        raise ValueError(f"leader policy {path} is not a complete saved policy: {problem}")
     meta = read_meta(path)
     if meta.get("agent") != "leader":
         raise ValueError(f"{path} is not a leader policy (its metadata says agent={meta.get('agent', 'follower')!r})")
-    model = PPO.load(path, device="cpu")
+    try:
+        model = PPO.load(path, device="cpu")
+    except Exception as exc:  # noqa: BLE001 - whatever stops it loading (a corrupt policy.pth in a valid zip ...)
+        raise ValueError(f"leader policy {path} does not load ({type(exc).__name__}: {exc})") from exc
     features = LeaderFeatures(getattr(env, "unwrapped", env).observation_layout("leader"))
     if model.observation_space.shape != (features.size,):
         raise ValueError(f"leader policy {path} expects observations of shape {model.observation_space.shape}, the "
@@ -80,7 +86,10 @@ def load_leader(env: Any, path: str | Path) -> LeaderStudentPolicy:
 def read_team(path: str | Path | None) -> tuple[Path, dict]:
     """The team folder of ``path`` (``team_folder``) and its ``team.json``."""
     folder = team_folder(path)
-    team = json.loads((folder / TEAM_FILE).read_text())
+    try:
+        team = json.loads((folder / TEAM_FILE).read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{folder / TEAM_FILE} is not a team file ({type(exc).__name__}: {exc})") from exc
     if not isinstance(team, dict) or not isinstance(team.get("followers"), str):
         raise ValueError(f"{folder / TEAM_FILE} does not name the followers' controller: {team!r}")
     return folder, team
