@@ -221,6 +221,14 @@ def test_relative_leader_features_add_the_broadcast_leader_attitude_and_rates():
     assert np.abs(omega_l).max() > 1e-3
     np.testing.assert_allclose(f[31:34], omega_l, atol=1e-7)
     np.testing.assert_array_equal(aware(np.stack([o, o]))[1], f)
+    # non-finite and huge broadcast entries: NaN -> 0, beyond +-CLIP -> +-CLIP, as every feature
+    odd = np.stack([o, o])
+    odd[0, layout.slices["w_q_L"]] = [np.nan, np.inf, -np.inf, -0.5]
+    odd[1, layout.slices["w_omega_L"]] = [np.nan, 1e9, -np.inf]
+    g = aware(odd)
+    np.testing.assert_array_equal(g[0, 27:31], [-0.0, -10.0, 10.0, 0.5])  # sign fixed (w < 0), then clipped
+    np.testing.assert_array_equal(g[1, 31:34], [0.0, 10.0, -10.0])
+    assert np.isfinite(g).all()
 
 def test_vecenv_reward_of_a_running_formation_when_another_one_ends():
     """The shaped reward's formation-error term of a formation that goes on uses its own error of the step, not the

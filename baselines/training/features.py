@@ -65,10 +65,21 @@ LEADER_EXTRA_SIZE = 7
 """``relative-leader``: the broadcast leader attitude (4) and body rates (3) after the 27 ``relative`` features."""
 
 
+@numba.njit(cache=True, inline="always")
+def _finite(x: float) -> float:
+    """``np.nan_to_num(x)``: NaN -> 0, +-inf -> the largest finite float64."""
+    if np.isnan(x):
+        return 0.0
+    if np.isinf(x):
+        return 1.7976931348623157e308 if x > 0 else -1.7976931348623157e308
+    return x
+
+
 @numba.njit(cache=True)
 def _relative_rows(obs: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:
-    """The ``relative`` features of each row of ``obs`` into ``out`` (n, 27); ``idx`` = start of each _FIELDS."""
-    iv, iq, iw, ich, id_, ib, ivis, ivl, ivr, iage = idx
+    """The ``relative`` features of each row of ``obs`` into ``out`` (n, 27), and with ``out`` (n, 34) the
+    ``relative-leader`` ones; ``idx`` = start of each field of ``_FIELDS`` and of w_q_L, w_omega_L (-1: absent)."""
+    iv, iq, iw, ich, id_, ib, ivis, ivl, ivr, iage, iql, iwl = idx
     q_unit = np.zeros(4)
     rot = np.zeros((3, 3))
     for n in range(obs.shape[0]):
@@ -105,7 +116,14 @@ def _relative_rows(obs: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:
         row[18], row[19], row[20], row[21] = qx, qy, qz, qw
         row[25] = o[ivis]
         row[26] = o[iage] / AGE_SCALE
-        for a in range(RELATIVE_SIZE):
+        if out.shape[1] > RELATIVE_SIZE:  # relative-leader: the broadcast leader attitude and body rates
+            lx, ly, lz, lw = _finite(o[iql]), _finite(o[iql + 1]), _finite(o[iql + 2]), _finite(o[iql + 3])
+            if lw < 0.0:
+                lx, ly, lz, lw = -lx, -ly, -lz, -lw
+            row[27], row[28], row[29], row[30] = lx, ly, lz, lw
+            for a in range(3):
+                row[31 + a] = o[iwl + a] / RATE_SCALE
+        for a in range(out.shape[1]):
             x = row[a]
             if x > CLIP:
                 row[a] = CLIP
@@ -132,9 +150,10 @@ class FollowerFeatures:
         missing = [f for f in _FIELDS if f not in slices]
         if missing:
             raise ValueError(f"follower layout lacks the field(s) {missing}")
-        self._idx = np.array([slices[f].start for f in _FIELDS], dtype=np.int64)
         if kind == "relative-leader" and not {"w_q_L", "w_omega_L"} <= set(slices):
             raise ValueError("follower layout lacks the broadcast leader attitude (w_q_L, w_omega_L)")
+        leader = [slices[f].start if f in slices else -1 for f in ("w_q_L", "w_omega_L")]
+        self._idx = np.array([slices[f].start for f in _FIELDS] + leader, dtype=np.int64)
         self.size = {"raw": layout.size, "relative": RELATIVE_SIZE,
                      "relative-leader": RELATIVE_SIZE + LEADER_EXTRA_SIZE}[kind]
         self.space = spaces.Box(-CLIP, CLIP, (self.size,), np.float32)
@@ -148,20 +167,9 @@ class FollowerFeatures:
         if self.kind == "raw":
             out = np.clip(rows.astype(np.float32), -CLIP, CLIP)
         else:
-            out = np.empty((rows.shape[0], RELATIVE_SIZE), dtype=np.float32)
+            out = np.empty((rows.shape[0], self.size), dtype=np.float32)
             _relative_rows(np.ascontiguousarray(rows, dtype=np.float64), self._idx, out)
-            if self.kind == "relative-leader":
-                out = np.concatenate([out, self._leader_rows(rows)], axis=1)
         return out[0] if single else out
-
-    def _leader_rows(self, rows: np.ndarray) -> np.ndarray:
-        """The broadcast leader attitude (sign fixed, w >= 0) and body rates / RATE_SCALE, (n, 7) float32."""
-        s = self.layout.slices
-        q = np.nan_to_num(rows[:, s["w_q_L"]].astype(np.float64))
-        q = np.where(q[:, 3:4] < 0.0, -q, q)
-        omega = rows[:, s["w_omega_L"]].astype(np.float64) / RATE_SCALE
-        extra = np.concatenate([q, omega], axis=1)
-        return np.clip(np.nan_to_num(extra, nan=0.0, posinf=CLIP, neginf=-CLIP), -CLIP, CLIP).astype(np.float32)
 
 
 class LeaderFeatures:
