@@ -161,13 +161,19 @@ def test_minari_dataset_read_back_with_minari_equals_the_flown_episodes(small_de
 # ------------------------------------------------------------------------------------------ DAgger
 
 
-def _toy_expert(env):
-    """Followers: a fixed nonlinear function of their own observation (stateless); leader: hover."""
-    w = np.linspace(-1.0, 1.0, 35 * 4).reshape(35, 4)
+def _toy_map(n):
+    """A fixed nonlinear, stateless function of an n-entry observation to an action in [-0.05, 0.05]^4."""
+    w = np.linspace(-1.0, 1.0, n * 4).reshape(n, 4)
 
-    def follower(obs):
+    def policy(obs):
         return (0.05 * np.tanh(np.nan_to_num(np.asarray(obs, np.float64)) @ w)).astype(np.float32)
 
+    return policy
+
+
+def _toy_expert(env):
+    """Followers: ``_toy_map`` of their own observation; leader: hover."""
+    follower = _toy_map(35)
     return {a: (controllers.HoverPolicy() if a == "leader" else follower) for a in env.possible_agents}
 
 
@@ -350,13 +356,8 @@ def test_the_shipped_distilled_follower_recovers_from_random_starts_its_predeces
 
 
 def _toy_leader_expert(env):
-    """Leader: a fixed nonlinear function of its own observation; followers: hover."""
-    n = env.observation_space("leader").shape[0]
-    w = np.linspace(-1.0, 1.0, n * 4).reshape(n, 4)
-
-    def leader(obs):
-        return (0.05 * np.tanh(np.nan_to_num(np.asarray(obs, np.float64)) @ w)).astype(np.float32)
-
+    """Leader: ``_toy_map`` of its own observation; followers: hover."""
+    leader = _toy_map(env.observation_space("leader").shape[0])
     return {a: (leader if a == "leader" else controllers.HoverPolicy()) for a in env.possible_agents}
 
 
