@@ -33,7 +33,10 @@ the steps, spins after each (its wait policy is read at ``import torch``); there
 environment before Python starts (or ``torch.set_num_threads(1)``) is the user's lever (docs/vector-env.md, "Threads").
 
 The world's arrays are declared once, ``WORLD_ARRAYS`` (name, shape, dtype, role, meaning): the arena the kernels
-read (``ARENA_FIELDS``) and the output arrays are built from it, and every array is checked against it.
+read (``ARENA_FIELDS``), the output arrays and the kernels' arguments are built from it, and every array is checked
+against it. Both kernels take the arena and its layout, then one tuple per declaration: ``state`` (``KERNEL_FIELDS``),
+``outputs`` (``OUTPUT_FIELDS``), ``task`` (the constants of ``TASK_FIELDS``), and read each entry at its declared
+index (``outputs[_REASON]``, a compile-time constant), never at a hand-kept position in a long argument list.
 
 Per-agent metrics of the last step, ``metrics`` (B, len(METRICS), M + 1): the rows that ``formation_env.metrics``
 declares (``METRICS``: name, unit, scope, meaning), in its order; the kernels write them at its row constants.
@@ -87,9 +90,11 @@ class WorldArray:
             leader), ``BA`` = B (M + 1) agent rows, ``H`` = d + 1 slots of the broadcast's delay line, ``D_L`` /
             ``D_F`` the leader's / a follower's observation size.
         dtype: its numpy dtype.
-        role: ``"arena"``: a float64 array the kernels read, held in the arena (``ARENA_FIELDS``); ``"state"``:
-            per-formation state kept beside the arena; ``"output"``: written by every step and reset (new arrays
-            each time unless ``reuse_outputs``).
+        role: ``"arena"``: a float64 array the kernels read, held in the arena (``ARENA_FIELDS``); ``"kernel"``:
+            an integer or boolean per-formation state the kernels read and write, passed to them as one tuple
+            (``KERNEL_FIELDS``); ``"state"``: per-formation state kept beside them (the host's draws); ``"output"``:
+            written by every step and reset (new arrays each time unless ``reuse_outputs``), passed as one tuple
+            (``OUTPUT_FIELDS``).
         meaning: what it holds.
     """
 
@@ -121,9 +126,9 @@ WORLD_ARRAYS = (
     WorldArray("_v_max", ("A",), _F64, "arena", "each agent's speed limit v_max of eq. 3 [m/s]"),
     WorldArray("_weights", (len(CostWeights().packed()),), _F64, "arena", "the packed cost weights"),
     WorldArray("_bounds", (dynamics.STATE_DIM,), _F64, "arena", "`termination.STATE_BOUNDS`"),
-    WorldArray("k", ("B",), _I64, "state", "control steps since each formation's reset"),
-    WorldArray("head", ("B",), _I64, "state", "the delay line's write slot"),
-    WorldArray("active", ("B", "A"), _BOOL, "state", "the agent is in the team (False: failed)"),
+    WorldArray("k", ("B",), _I64, "kernel", "control steps since each formation's reset"),
+    WorldArray("head", ("B",), _I64, "kernel", "the delay line's write slot"),
+    WorldArray("active", ("B", "A"), _BOOL, "kernel", "the agent is in the team (False: failed)"),
     WorldArray("failed_now", ("B", "A"), _BOOL, "state", "the agent failed in the last step"),
     WorldArray("_gains", ("B", "A", act.ACTION_DIM), _F64, "state", "the episode's input gains (`airframe`)"),
     WorldArray("_gusts", ("B", "A", 3), _F64, "state", "each agent's wind gust [N]"),
@@ -143,13 +148,50 @@ ARENA_FIELDS = tuple(a.name for a in WORLD_ARRAYS if a.role == "arena")
 passed to the kernels as that buffer and its layout: numba unboxes each array argument of a call (about 0.1 us
 each), which at a few formations was a third of the compiled call."""
 OUTPUT_ARRAYS = tuple(a for a in WORLD_ARRAYS if a.role == "output")
+OUTPUT_FIELDS = tuple(a.name for a in OUTPUT_ARRAYS)
+"""The output arrays, in the order of the kernels' ``outputs`` tuple."""
+KERNEL_FIELDS = tuple(a.name for a in WORLD_ARRAYS if a.role == "kernel")
+"""The integer / boolean state the kernels read and write, in the order of their ``state`` tuple."""
+TASK_FIELDS = (
+    ("cos_max_tilt", "cos of the scenario's largest tilt (the flip check)"),
+    ("collision_distance", "the collision check's distance [m]"),
+    ("radius", "the sensing radius r of eq. 5 [m]"),
+    ("undefined_codes", "the termination codes whose stage cost is the crash penalty (int64 array)"),
+    ("crash_penalty", "the cost of a step that ends non-finite or out of bounds"),
+    ("include_position", "the observations hold the own position"),
+    ("message_start", "where the broadcast w_L starts in a follower's observation"),
+    ("terminate_on_disconnect", "a lost follower (outside r) ends the episode"),
+    ("ground", "the ground is a floor (agents rest on it)"),
+    ("horizon", "N, the reference preview's length (eq. 19) [steps]"),
+    ("dt", "the control period delta [s]"),
+    ("substeps", "RK4 substeps of eq. 2 per control period"),
+    ("delay", "the broadcast's delay d [steps] (eq. 8)"),
+    ("lag_alpha", "the true plant's input lag factor per control period"),
+    ("max_cycles", "the episode's length [steps]"),
+)
+"""The kernels' constants of one world (name, meaning), in the order of their ``task`` tuple
+(``FormationWorld._task``, built once per world from ``_task_values``)."""
 _ARENA_INDEX = {name: i for i, name in enumerate(ARENA_FIELDS)}
 (_LIMIT, _PARAM, _HISTORY, _APPLIED, _GAIN, _FORCE, _TRUE_U, _STATES, _CHI_HAT, _RECEIVED, _AGE, _U, _U_HOVER,
  _U_SCALE, _V_MAX, _WEIGHTS, _BOUNDS) = (
     _ARENA_INDEX[name] for name in ("_limit_rows", "_param_rows", "history", "_applied", "_gain_rows", "_force_rows",
                                     "_true_u", "states", "_chi_hat_FL", "received", "age", "_u", "u_hover",
                                     "_u_scale", "_v_max", "_weights", "_bounds"))
-"""Each arena array's index in the layout (numba reads them as compile-time constants)."""
+_OUTPUT_INDEX = {name: i for i, name in enumerate(OUTPUT_FIELDS)}
+_LEADER_OBS, _FOLLOWER_OBS, _METRICS, _VISIBLE, _REASON, _REWARD, _TERMINATED, _TRUNCATED = (
+    _OUTPUT_INDEX[name] for name in ("leader_obs", "follower_obs", "metrics", "visible", "reason", "reward",
+                                     "terminated", "truncated"))
+_KERNEL_INDEX = {name: i for i, name in enumerate(KERNEL_FIELDS)}
+_K, _HEAD, _ACTIVE = (_KERNEL_INDEX[name] for name in ("k", "head", "active"))
+_TASK_INDEX = {name: i for i, (name, _) in enumerate(TASK_FIELDS)}
+(_COS_MAX_TILT, _COLLISION_DISTANCE, _RADIUS, _UNDEFINED_CODES, _CRASH_PENALTY, _INCLUDE_POSITION, _MESSAGE_START,
+ _TERMINATE_ON_DISCONNECT, _GROUND, _HORIZON, _DT, _SUBSTEPS, _DELAY, _LAG_ALPHA, _MAX_CYCLES) = (
+    _TASK_INDEX[name] for name in ("cos_max_tilt", "collision_distance", "radius", "undefined_codes", "crash_penalty",
+                                   "include_position", "message_start", "terminate_on_disconnect", "ground",
+                                   "horizon", "dt", "substeps", "delay", "lag_alpha", "max_cycles"))
+"""Each declared array's and constant's index in its tuple (the arena's layout, ``outputs``, ``state``, ``task``):
+numba reads them as compile-time constants, so ``outputs[_REASON]`` is a typed, free lookup. A name missing from
+its declaration fails here, at import."""
 
 
 class FormationWorld:
@@ -231,11 +273,13 @@ class FormationWorld:
         # the output arrays' (name, shape, dtype), fixed for this world: every step allocates them anew
         self._output_layout = tuple((a.name, self.shape_of(a), a.dtype) for a in OUTPUT_ARRAYS)
         self._allocate_outputs()
+        self._task = self._task_tuple()
+        self._state = tuple(getattr(self, name) for name in KERNEL_FIELDS)  # the kernels' ``state`` (never rebound)
 
     def _pack_arena(self) -> None:
         """Move the arrays of ``ARENA_FIELDS`` into one float64 buffer (the attributes become views of it, so every
         in-place write reaches the kernels); ``_layout`` holds each one's offset and shape (up to 3 axes)."""
-        self._check_arrays("arena", "state")
+        self._check_arrays("arena", "kernel", "state")
         arrays = [np.asarray(getattr(self, name), dtype=np.float64) for name in ARENA_FIELDS]
         self._arena = np.empty(sum(a.size for a in arrays))
         self._layout = np.zeros((len(arrays), 4), dtype=np.int64)
@@ -305,6 +349,7 @@ class FormationWorld:
         """New output arrays (``alloc``: ``np.empty`` where the next kernel writes every entry)."""
         for name, shape, dtype in self._output_layout:  # OUTPUT_ARRAYS, shapes computed once (``shape_of``)
             setattr(self, name, alloc(shape, dtype=dtype))
+        self._outputs = tuple(getattr(self, name) for name in OUTPUT_FIELDS)  # the kernels' ``outputs``
 
     def shape_of(self, array: WorldArray) -> tuple[int, ...]:
         """The shape of a declared array (``WORLD_ARRAYS``) in this world."""
@@ -364,7 +409,7 @@ class FormationWorld:
         if parallel:
             _prepare_threads()
         kernel = _observe_parallel if parallel else _observe_serial
-        kernel(_n_chunks(len(rows), parallel), rows, *self._kernel_args(range_noise, bearing_noise))
+        kernel(_n_chunks(len(rows), parallel), rows, *self._kernel_inputs(range_noise, bearing_noise))
 
     def _sample_starts(self, rngs: list) -> np.ndarray:
         """Start states from each generator (the default sampler batched; any other one formation by one)."""
@@ -444,10 +489,8 @@ class FormationWorld:
         if parallel:
             _prepare_threads()
         kernel = _STEP_KERNELS[parallel, self._plant_on]
-        return kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64),
-                      self.scenario.delta, dynamics.RK4_SUBSTEPS, self.head, got, self._comm.delay_steps,
-                      self._lag_alpha, self.max_cycles, self.reward, self.terminated, self.truncated,
-                      *self._kernel_args(range_noise, bearing_noise))
+        return kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64), got,
+                      *self._kernel_inputs(range_noise, bearing_noise))
 
     # ------------------------------------------------------------------ random draws (each formation's generator)
 
@@ -472,13 +515,30 @@ class FormationWorld:
                 range_noise[b, side], bearing_noise[b, side] = draw_noise(self._noise, m, self.rngs[b])
         return range_noise, bearing_noise
 
-    def _kernel_args(self, range_noise: np.ndarray, bearing_noise: np.ndarray) -> tuple:
+    def _task_tuple(self) -> tuple:
+        """The kernels' constants, in the order of ``TASK_FIELDS`` (built once per world)."""
         sc = self.scenario
-        return (self._arena, self._layout, self.k, self._table, self._table_start, sc.horizon, self._cos_max_tilt,
-                sc.collision_distance, sc.sensing_radius, UNDEFINED_COST_CODES, self._crash_penalty, range_noise,
-                bearing_noise, self.config.include_position, self.builder.message_start,
-                self.config.terminate_on_disconnect, self.leader_obs, self.follower_obs, self.metrics, self.visible,
-                self.reason, self.active, self._ground)
+        values = {"cos_max_tilt": self._cos_max_tilt, "collision_distance": float(sc.collision_distance),
+                  "radius": float(sc.sensing_radius), "undefined_codes": UNDEFINED_COST_CODES,
+                  "crash_penalty": self._crash_penalty, "include_position": bool(self.config.include_position),
+                  "message_start": int(self.builder.message_start),
+                  "terminate_on_disconnect": bool(self.config.terminate_on_disconnect), "ground": self._ground,
+                  "horizon": int(sc.horizon), "dt": float(sc.delta), "substeps": int(dynamics.RK4_SUBSTEPS),
+                  "delay": int(self._comm.delay_steps), "lag_alpha": float(self._lag_alpha),
+                  "max_cycles": self.max_cycles}
+        names = [name for name, _ in TASK_FIELDS]
+        if sorted(values) != sorted(names):
+            raise AssertionError(f"FormationWorld._task_tuple: {sorted(values)} are not TASK_FIELDS {sorted(names)}")
+        return tuple(values[name] for name in names)
+
+    def _kernel_inputs(self, range_noise: np.ndarray, bearing_noise: np.ndarray) -> tuple:
+        """What both kernels take after their own first arguments: the arena and its layout, the ``state`` tuple
+        (``KERNEL_FIELDS``), the ``outputs`` tuple (``OUTPUT_FIELDS``), ``task`` (``TASK_FIELDS``), the reference
+        (table, its first step) and this step's sensing noise (range, bearing). Every tuple is read from its
+        declaration (``_state`` once per world, ``_outputs`` with each allocation), so a declared array is what the
+        kernels see."""
+        return (self._arena, self._layout, self._state, self._outputs, self._task, (self._table, self._table_start),
+                (range_noise, bearing_noise))
 
 
 # --------------------------------------------------------------------------------------------- compiled kernels
@@ -598,25 +658,24 @@ def _scratch(m):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _observe_formation(b, views, k, table, table_start, horizon, task, range_noise, bearing_noise, outputs,
-                       scratch):  # pragma: no cover - compiled
-    """``_observe_one`` of formation b, the one call both kernels make: ``views`` are ``_observed_views``,
-    ``task`` the scalars (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty,
-    include_position, message_start, terminate_on_disconnect, ground), ``outputs`` (leader_obs, follower_obs,
-    metrics, visible, active), ``scratch`` ``_scratch(M)``; returns the termination code. (The caller writes
-    ``reason[b]``: written here, inlined into the ``prange`` loop, the parallel build lost some of those writes.)"""
+def _observe_formation(b, views, state, outputs, task, reference, noise, scratch):  # pragma: no cover - compiled
+    """``_observe_one`` of formation b, the one call both kernels make: ``views`` are ``_observed_views``, ``state``
+    / ``outputs`` / ``task`` the tuples of ``KERNEL_FIELDS`` / ``OUTPUT_FIELDS`` / ``TASK_FIELDS``, ``reference``
+    (table, its first step), ``noise`` (range, bearing), ``scratch`` ``_scratch(M)``; returns the termination code.
+    (The caller writes ``reason[b]``: written here, inlined into the ``prange`` loop, the parallel build lost some
+    of those writes.)"""
     states, chi_hat_FL, bounds, received, age, u, u_hover, u_scale, v_max, weights = views
-    (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position, message_start,
-     terminate_on_disconnect, ground) = task
-    leader_obs, follower_obs, metrics, visible, active = outputs
     chi_LF, chi_FL, dist, d_L, beta_L, d_F, beta_F = scratch
+    table, table_start = reference
+    k = state[_K][b]
     rows_b = _reference_rows(table, b)
-    window = rows_b[k[b] - table_start : k[b] - table_start + horizon + 1]
-    return _observe_one(states[b], window, chi_hat_FL, cos_max_tilt, collision_distance, radius, bounds,
-                        undefined_codes, crash_penalty, range_noise[b], bearing_noise[b], received[b], age[b],
-                        include_position, message_start, terminate_on_disconnect, u[b], u_hover, u_scale, v_max,
-                        weights, leader_obs[b], follower_obs[b], metrics[b], visible[b], active[b], ground, chi_LF,
-                        chi_FL, dist, d_L, beta_L, d_F, beta_F)
+    window = rows_b[k - table_start : k - table_start + task[_HORIZON] + 1]
+    return _observe_one(states[b], window, chi_hat_FL, task[_COS_MAX_TILT], task[_COLLISION_DISTANCE], task[_RADIUS],
+                        bounds, task[_UNDEFINED_CODES], task[_CRASH_PENALTY], noise[0][b], noise[1][b], received[b],
+                        age[b], task[_INCLUDE_POSITION], task[_MESSAGE_START], task[_TERMINATE_ON_DISCONNECT], u[b],
+                        u_hover, u_scale, v_max, weights, outputs[_LEADER_OBS][b], outputs[_FOLLOWER_OBS][b],
+                        outputs[_METRICS][b], outputs[_VISIBLE][b], state[_ACTIVE][b], task[_GROUND], chi_LF, chi_FL,
+                        dist, d_L, beta_L, d_F, beta_F)
 
 
 def _compile(kernel_source, parallel: bool):
@@ -627,41 +686,40 @@ def _compile(kernel_source, parallel: bool):
 
 
 def _observe_source(parallel: bool):
-    def _observe_rows(n_chunks, rows, arena, layout, k, table, table_start, horizon, cos_max_tilt,
-                      collision_distance, radius, undefined_codes, crash_penalty, range_noise, bearing_noise,
-                      include_position, message_start, terminate_on_disconnect, leader_obs, follower_obs, metrics,
-                      visible, reason, active, ground):  # pragma: no cover
-        """``_observe_one`` for the formations ``rows``, in ``n_chunks`` chunks (one scratch set per chunk)."""
-        m = visible.shape[1]
+    def _observe_rows(n_chunks, rows, arena, layout, state, outputs, task, reference, noise):  # pragma: no cover
+        """``_observe_one`` for the formations ``rows``, in ``n_chunks`` chunks (one scratch set per chunk); the
+        other arguments are ``FormationWorld._kernel_inputs``."""
+        reason = outputs[_REASON]
+        m = outputs[_VISIBLE].shape[1]
         n = rows.shape[0]
         assert parallel in (True, False)  # the closure variable that tells the cache entries apart
         for c in numba.prange(n_chunks):
             views = _observed_views(arena, layout)
-            task = (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position,
-                    message_start, terminate_on_disconnect, ground)
-            outputs = (leader_obs, follower_obs, metrics, visible, active)
             scratch = _scratch(m)
             for ii in range(c * n // n_chunks, (c + 1) * n // n_chunks):
                 b = rows[ii]
-                reason[b] = _observe_formation(b, views, k, table, table_start, horizon, task, range_noise,
-                                               bearing_noise, outputs, scratch)
+                reason[b] = _observe_formation(b, views, state, outputs, task, reference, noise, scratch)
 
     return _observe_rows
 
 
 def _step_source(parallel: bool, plant: bool):
-    def _step_rows(n_chunks, actions, dt, substeps, head, got, delay, lag_alpha, max_cycles, reward, terminated,
-                   truncated, arena, layout, k, table, table_start, horizon, cos_max_tilt, collision_distance, radius,
-                   undefined_codes, crash_penalty, range_noise, bearing_noise, include_position, message_start,
-                   terminate_on_disconnect, leader_obs, follower_obs, metrics, visible, reason, active,
-                   ground):  # pragma: no cover - compiled
+    def _step_rows(n_chunks, actions, got, arena, layout, state, outputs, task, reference,
+                   noise):  # pragma: no cover - compiled
         """One control step of every formation, in ``n_chunks`` chunks of consecutive formations: eq. 4 and eq. 2 over
-        the chunk's agent rows at once, then per formation the broadcast of eq. 8 and ``_observe_one``.
-        ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations (B (M + 1), 4 / 5). The
-        build with ``plant`` integrates the true plant of ``formation_env.disturbances`` (lag, gains, faults, wind
-        force); ``plant`` is a closure constant, because a run-time branch to it made the nominal step 2x slower.
-        Last per formation: its rewards, ``terminated`` and ``truncated``; returns how many formations ended.
-        ``arena`` / ``layout``: the float64 arrays of ``ARENA_FIELDS``."""
+        the chunk's agent rows at once, then per formation the broadcast of eq. 8 (``got``: this step's deliveries)
+        and ``_observe_one``. ``limit_rows`` / ``param_rows`` are the per-agent rows tiled over the formations
+        (B (M + 1), 4 / 5). The build with ``plant`` integrates the true plant of ``formation_env.disturbances``
+        (lag, gains, faults, wind force); ``plant`` is a closure constant, because a run-time branch to it made the
+        nominal step 2x slower. Last per formation: its rewards, ``terminated`` and ``truncated``; returns how many
+        formations ended. The arguments after ``got`` are ``FormationWorld._kernel_inputs``: the arena of
+        ``ARENA_FIELDS`` and its layout, the tuples of ``KERNEL_FIELDS``, ``OUTPUT_FIELDS`` and ``TASK_FIELDS``."""
+        k, head, active = state[_K], state[_HEAD], state[_ACTIVE]
+        metrics, reason = outputs[_METRICS], outputs[_REASON]
+        reward, terminated, truncated = outputs[_REWARD], outputs[_TERMINATED], outputs[_TRUNCATED]
+        dt, substeps, lag_alpha, ground = task[_DT], task[_SUBSTEPS], task[_LAG_ALPHA], task[_GROUND]
+        delay, max_cycles = task[_DELAY], task[_MAX_CYCLES]
+        table, table_start = reference
         limit_rows, param_rows = _view2(arena, layout, _LIMIT), _view2(arena, layout, _PARAM)
         history, applied = _view3(arena, layout, _HISTORY), _view3(arena, layout, _APPLIED)
         gain_rows, force_rows = _view2(arena, layout, _GAIN), _view2(arena, layout, _FORCE)
@@ -692,9 +750,6 @@ def _step_source(parallel: bool, plant: bool):
                 dynamics._step_batch(chunk_states, flat_u[r0:r1], param_rows[r0:r1], dt, substeps, chunk_states)
             message = np.empty(MESSAGE_DIM)
             views = _observed_views(arena, layout)
-            task = (cos_max_tilt, collision_distance, radius, undefined_codes, crash_penalty, include_position,
-                    message_start, terminate_on_disconnect, ground)
-            outputs = (leader_obs, follower_obs, metrics, visible, active)
             scratch = _scratch(m)
             for b in range(lo, hi):
                 k[b] += 1
@@ -704,8 +759,7 @@ def _step_source(parallel: bool, plant: bool):
                 for j in range(3):
                     message[dynamics.STATE_DIM + j] = rows_b[k[b] - table_start, j]
                 transmit_row(message, history[b], head[b : b + 1], received[b], age[b], got[b], delay)
-                reason[b] = _observe_formation(b, views, k, table, table_start, horizon, task, range_noise,
-                                               bearing_noise, outputs, scratch)
+                reason[b] = _observe_formation(b, views, state, outputs, task, reference, noise, scratch)
                 n_ended += _episode_end(b, metrics, active, reason, k, max_cycles, reward, terminated, truncated)
         return n_ended
 

@@ -80,7 +80,7 @@ def test_every_declared_world_array_has_its_declared_shape_and_dtype(options):
     for array in WORLD_ARRAYS:
         value = getattr(world, array.name)
         assert value.shape == world.shape_of(array) and value.dtype == array.dtype, array.name
-        assert array.meaning and array.role in ("arena", "state", "output")
+        assert array.meaning and array.role in ("arena", "kernel", "state", "output")
         if array.role == "arena":  # a view of the one buffer the kernels read
             assert np.shares_memory(value, world._arena), array.name
     assert world.history.shape == (3, options.get("message_delay", 0) + 1, 16)
@@ -106,3 +106,34 @@ def test_the_observation_of_a_formation_is_one_call_in_the_source():
     assert source.count("_observe_one(states[b]") == 1
     assert inspect.getsource(world._observe_source).count("_observe_formation(") == 1
     assert inspect.getsource(world._step_source).count("_observe_formation(") == 1
+
+
+def test_the_kernels_inputs_are_read_from_the_declarations():
+    """The kernels take the arena, then one tuple per declaration (``KERNEL_FIELDS``, ``OUTPUT_FIELDS``,
+    ``TASK_FIELDS``), not 35 hand-listed positional arrays: each tuple holds the world's declared arrays (the same
+    objects, so the kernels write into them), in the declared order."""
+    import inspect
+
+    from formation_env import world as world_module
+    from formation_env.world import KERNEL_FIELDS, OUTPUT_FIELDS, TASK_FIELDS, WORLD_ARRAYS, FormationWorld
+
+    assert KERNEL_FIELDS == tuple(a.name for a in WORLD_ARRAYS if a.role == "kernel") == ("k", "head", "active")
+    assert OUTPUT_FIELDS == tuple(a.name for a in WORLD_ARRAYS if a.role == "output")
+    scenario = formation_env.make_scenario("paper-2")
+    world = FormationWorld(scenario, 2, formation_env.EnvConfig(message_delay=2, motor_lag=0.03), 30)
+    world.reset_formations(np.arange(2))
+    noise = (np.zeros((2, 2, 2)), np.zeros((2, 2, 2, 3)))
+    arena, layout, state, outputs, task, reference, got_noise = world._kernel_inputs(*noise)
+    assert arena is world._arena and layout is world._layout and got_noise == noise
+    assert all(a is getattr(world, name) for a, name in zip(state, KERNEL_FIELDS, strict=True))
+    assert all(a is getattr(world, name) for a, name in zip(outputs, OUTPUT_FIELDS, strict=True))
+    assert reference[0] is world._table and reference[1] == world._table_start
+    values = dict(zip((name for name, _ in TASK_FIELDS), task, strict=True))
+    assert values["radius"] == scenario.sensing_radius and values["dt"] == scenario.delta
+    assert values["delay"] == 2 and values["max_cycles"] == 30 and values["horizon"] == scenario.horizon
+    assert values["lag_alpha"] == world._lag_alpha and 0.0 < values["lag_alpha"] < 1.0
+    assert all(meaning for _, meaning in TASK_FIELDS)
+    for kernel, first in ((world_module._step_source(False, False), ["n_chunks", "actions", "got"]),
+                          (world_module._observe_source(False), ["n_chunks", "rows"])):
+        assert list(inspect.signature(kernel).parameters) == first + ["arena", "layout", "state", "outputs", "task",
+                                                                       "reference", "noise"]
