@@ -27,8 +27,10 @@ import warnings
 from dataclasses import dataclass, fields
 
 import casadi as ca
+import numba
 import numpy as np
 
+from baselines.nmpc.buffers import BufferedFunction
 from baselines.nmpc.codegen import compile_function, find_compiler
 from baselines.nmpc.model import DISTURBANCE_DIM, INPUT_DIM, RK4_SUBSTEPS, STATE_DIM, discrete_step
 
@@ -81,13 +83,36 @@ class EstimatorConfig:
 
 def _transition(params, delta: float, substeps: int) -> ca.Function:
     """``(s, u) -> (s_next, F)``: eq. 2 with the disturbance held (the NMPC's own ``discrete_step``) and its
-    Jacobian by s."""
+    Jacobian by s (dense, column-major: ``F.reshape(EKF_DIM, EKF_DIM, order="F")``)."""
     s = ca.SX.sym("s", EKF_DIM)
     u = ca.SX.sym("u", INPUT_DIM)
     d = s[10:EKF_DIM]
     xi = ca.vertcat(ca.SX.zeros(3), s[0:10])  # the position does not enter the other states' dynamics
     nxt = ca.vertcat(discrete_step(xi, u, params, delta, substeps, disturbance=d)[3:STATE_DIM], d)
-    return ca.Function("ekf_transition", [s, u], [nxt, ca.jacobian(nxt, s)], ["s", "u"], ["s_next", "F"])
+    return ca.Function("ekf_transition", [s, u], [nxt, ca.densify(ca.jacobian(nxt, s))], ["s", "u"],
+                       ["s_next", "F"])
+
+
+@numba.njit(cache=True)
+def _ekf_correct(s_pred, F, P, Q, R, y, s_out, P_out):  # pragma: no cover - compiled
+    """The EKF's covariance prediction and measurement update of the module docstring, on the predicted state
+    ``s_pred`` and its Jacobian ``F``: writes s(k) into ``s_out`` and P(k) into ``P_out``, aligns ``y``'s quaternion
+    sign with the prediction's (in place), returns the innovation norm |nu|. (Compiled: in numpy these dozen
+    small matrix operations cost 0.11 ms a step, more than the NMPC's own solve grows with the estimate.)"""
+    P_pred = F @ P @ F.T + Q
+    if y[3] * s_pred[3] + y[4] * s_pred[4] + y[5] * s_pred[5] + y[6] * s_pred[6] < 0.0:  # q and -q: one attitude
+        for j in range(3, 7):
+            y[j] = -y[j]
+    nu = y - s_pred[:MEASURED]
+    S = P_pred[:MEASURED, :MEASURED] + R
+    K = np.linalg.solve(S, np.ascontiguousarray(P_pred[:MEASURED, :])).T  # P H^T S^-1 (S symmetric)
+    s = s_pred + K @ nu
+    IKH = np.eye(EKF_DIM)
+    IKH[:, :MEASURED] -= K
+    P_out[:, :] = IKH @ P_pred @ IKH.T + K @ R @ K.T  # Joseph form
+    s[3:7] /= np.sqrt(np.sum(s[3:7] ** 2))
+    s_out[:] = s
+    return np.sqrt(np.sum(nu ** 2))
 
 
 class DisturbanceEkf:
@@ -117,7 +142,8 @@ class DisturbanceEkf:
                 fun = compile_function(fun, self.build_info)
             except RuntimeError as err:  # pragma: no cover - depends on the machine
                 warnings.warn(f"{err}; the disturbance EKF runs in CasADi's virtual machine", stacklevel=2)
-        self._f = fun
+        self._f = BufferedFunction(fun)  # zero-copy: s and u in, s_next and F out, numpy arrays held there
+        self._F = self._f.outs["F"].reshape(EKF_DIM, EKF_DIM, order="F")
         self.Q = np.diag(np.concatenate([np.full(3, c.velocity_process ** 2), np.full(4, c.quaternion_process ** 2),
                                          np.full(3, c.rate_process ** 2),
                                          np.full(3, c.force_walk ** 2 * self.delta),
@@ -157,20 +183,12 @@ class DisturbanceEkf:
             self._start(y)
             self._last = {"status": "init", "innovation": 0.0}
             return self.disturbance
-        out = self._f(self.s, np.asarray(u_prev, dtype=np.float64).reshape(INPUT_DIM))
-        s_pred = np.asarray(out[0]).ravel()
-        F = np.asarray(out[1])
-        P = F @ self.P @ F.T + self.Q
-        if float(y[3:7] @ s_pred[3:7]) < 0.0:  # q and -q are the same attitude
-            y[3:7] = -y[3:7]
-        nu = y - s_pred[:MEASURED]
-        S = P[:MEASURED, :MEASURED] + self.R
-        K = np.linalg.solve(S, P[:MEASURED, :]).T  # P H^T S^-1 (S symmetric)
-        s = s_pred + K @ nu
-        IKH = np.eye(EKF_DIM)
-        IKH[:, :MEASURED] -= K
-        P = IKH @ P @ IKH.T + K @ self.R @ K.T
-        s[3:7] /= np.linalg.norm(s[3:7])
+        f = self._f
+        f.ins["s"][:] = self.s
+        f.ins["u"][:] = np.asarray(u_prev, dtype=np.float64).reshape(INPUT_DIM)
+        f()
+        s, P = np.empty(EKF_DIM), np.empty((EKF_DIM, EKF_DIM))
+        innovation = float(_ekf_correct(f.outs["s_next"], self._F, self.P, self.Q, self.R, y, s, P))
         problem = None
         if not (np.isfinite(s).all() and np.isfinite(P).all()):
             problem = "non-finite estimate"
@@ -184,10 +202,10 @@ class DisturbanceEkf:
             self.resets += 1
             self.resets_total += 1
             self._start(y)
-            self._last = {"status": f"reset ({problem})", "innovation": float(np.linalg.norm(nu))}
+            self._last = {"status": f"reset ({problem})", "innovation": innovation}
             return self.disturbance
         self.s, self.P = s, P
-        self._last = {"status": "ok", "innovation": float(np.linalg.norm(nu))}
+        self._last = {"status": "ok", "innovation": innovation}
         return self.disturbance
 
     def stats(self) -> dict:
