@@ -110,6 +110,39 @@ def test_a_diverging_estimate_is_reported_and_reset():
     assert ekf.stats()["estimator_status"] == "reset (non-finite estimate)"
 
 
+def test_the_compiled_ekf_update_is_the_equations_of_the_module_docstring():
+    """``_ekf_correct`` against the EKF's equations written out in numpy (predict, update, Joseph form, the
+    quaternion sign and renormalisation), on random matrices and a measurement with the flipped quaternion sign."""
+    from baselines.nmpc.estimator import EKF_DIM, MEASURED, _ekf_correct
+
+    rng = np.random.default_rng(4)
+    F = np.eye(EKF_DIM) + 0.1 * rng.normal(size=(EKF_DIM, EKF_DIM))
+    A = rng.normal(size=(EKF_DIM, EKF_DIM))
+    P, Q = A @ A.T / EKF_DIM, np.diag(rng.uniform(1e-6, 1e-3, EKF_DIM))
+    R = np.diag(rng.uniform(1e-6, 1e-4, MEASURED))
+    s_pred = rng.normal(size=EKF_DIM)
+    s_pred[3:7] /= np.linalg.norm(s_pred[3:7])
+    y = s_pred[:MEASURED] + 0.01 * rng.normal(size=MEASURED)
+    y[3:7] *= -1.0  # the same attitude, the other sign
+    P_ref = F @ P @ F.T + Q
+    y_ref = y.copy()
+    y_ref[3:7] *= -1.0
+    nu = y_ref - s_pred[:MEASURED]
+    K = P_ref[:, :MEASURED] @ np.linalg.inv(P_ref[:MEASURED, :MEASURED] + R)
+    s_ref = s_pred + K @ nu
+    s_ref[3:7] /= np.linalg.norm(s_ref[3:7])
+    H = np.zeros((MEASURED, EKF_DIM))
+    H[:, :MEASURED] = np.eye(MEASURED)
+    I_KH = np.eye(EKF_DIM) - K @ H
+    P_ref = I_KH @ P_ref @ I_KH.T + K @ R @ K.T
+    s_out, P_out = np.empty(EKF_DIM), np.empty((EKF_DIM, EKF_DIM))
+    F_colmajor = np.asfortranarray(F)  # as the estimator holds it (CasADi's dense, column-major output)
+    innovation = _ekf_correct(s_pred, F_colmajor, P.copy(), Q, R, y, s_out, P_out)
+    np.testing.assert_allclose(s_out, s_ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(P_out, P_ref, rtol=0, atol=1e-10)
+    assert innovation == pytest.approx(np.linalg.norm(nu)) and np.array_equal(y, y_ref)
+
+
 def test_estimator_config_rejects_nonsense():
     with pytest.raises(ValueError, match="EstimatorConfig.force_walk"):
         EstimatorConfig(force_walk=-1.0)
