@@ -275,6 +275,102 @@ def test_fit_policy_rejects_bad_input(bc_data):
         bc.fit_policy(model.policy, x, y, returns=np.zeros(3), log=None)
 
 
+def test_fit_policy_weights_the_samples_and_decays_its_learning_rate():
+    """Two labels for one input: one sample in four says 1, the others 0; weighted so that the 1s carry 3/4 of the
+    weight, the fit gives 0.75, not the plain mean 0.25. Unit weights and a fraction of 1 give the unweighted fit
+    bit for bit; the cosine runs from 1 to the fraction."""
+    import torch
+
+    from baselines.ppo.fit import _cosine_decay
+
+    features = FollowerFeatures(formation_env.parallel_env("paper-2").observation_layout("follower_1"))
+    x = np.zeros((400, features.size), np.float32)
+    y = np.zeros((400, 4), np.float32)
+    y[::4] = 1.0  # one sample in four says 1, three say 0
+    weights = np.where(y[:, 0] == 1.0, 1.0, 1.0 / 9.0)  # ... but weighted 1 : 3 * 1/9, so 3 : 1 for the 1s
+    model = bc.make_student(features, (8,), seed=0)
+    bc.fit_policy(model.policy, x, y, epochs=60, batch_size=100, learning_rate=0.01, seed=0, log=None,
+                  sample_weight=weights)
+    assert bc.numpy_actor(model)(x[:1])[0] == pytest.approx([0.75] * 4, abs=0.03)  # 1 * 3/4 + 0 * 1/4
+    plain, ones = bc.make_student(features, (8,), seed=0), bc.make_student(features, (8,), seed=0)
+    bc.fit_policy(plain.policy, x, y, epochs=2, seed=0, log=None, standardize=True)
+    bc.fit_policy(ones.policy, x, y, epochs=2, seed=0, log=None, standardize=True, sample_weight=np.ones(400),
+                  lr_final_fraction=1.0)
+    assert all(torch.equal(a, b) for a, b in zip(plain.policy.parameters(), ones.policy.parameters(), strict=True))
+    opt = torch.optim.Adam(plain.policy.parameters(), lr=1.0)
+    sched = _cosine_decay(opt, 10, 0.01)
+    rates = [opt.param_groups[0]["lr"]]
+    for _ in range(10):
+        opt.step()
+        sched.step()
+        rates.append(opt.param_groups[0]["lr"])
+    assert rates[0] == 1.0 and rates[-1] == pytest.approx(0.01) and all(np.diff(rates) < 0)
+    for bad in (np.ones(399), -np.ones(400), np.full(400, np.nan), np.zeros(400)):
+        with pytest.raises(ValueError, match="sample_weight"):
+            bc.fit_policy(model.policy, x, y, log=None, sample_weight=bad)
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="lr_final_fraction"):
+            bc.fit_policy(model.policy, x, y, log=None, lr_final_fraction=bad)
+
+
+def test_slot_error_weights_favour_the_states_near_the_slot():
+    x = np.zeros((3, 27), np.float32)
+    x[1, 0] = 0.1 / 0.25  # 10 cm off the slot (e_in is scaled by POS_SCALE = 0.25 m)
+    x[2, :3] = 0.001 / 0.25 / np.sqrt(3)  # 1 mm: below the floor
+    w = bc.slot_error_weights(x, 0.02)
+    np.testing.assert_allclose(w / w[0], [1.0, 0.2, 1.0], rtol=1e-6)  # 1 / max(e, 2 cm)
+    assert w.mean() == pytest.approx(1.0)
+    for bad in (0.0, -0.01, 2.0, True, float("nan")):
+        with pytest.raises(ValueError, match="floor"):
+            bc.slot_error_weights(x, bad)
+    with pytest.raises(ValueError, match="slot_error_floor"):
+        dagger.DaggerConfig(agent="leader", slot_error_floor=0.02)
+
+
+def test_bc_refits_a_dagger_runs_data_and_refuses_what_it_cannot_read(tmp_path):
+    """``imitate --algorithm bc --dataset RUN`` refits a DAgger run's aggregate (weighted, decayed), states the
+    run's and its own time, and names what is wrong with a folder it cannot use."""
+    from click.testing import CliRunner
+
+    from baselines.imitation.commands import imitate_command
+
+    run = tmp_path / "dagger"
+    common = ["--expert", "pd", "--leader", "pd", "--net-arch", "8", "--epochs", "1"]
+    res = CliRunner().invoke(imitate_command, [*common, "--iterations", "1", "--n-envs", "1", "--max-cycles", "15",
+                                               "--conditions", "nominal", "--out", str(run)])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "refit"
+    res = CliRunner().invoke(imitate_command, [*common, "--algorithm", "bc", "--dataset", str(run),
+                                               "--slot-error-floor", "0.02", "--lr-final-fraction", "0.1",
+                                               "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    meta = json.loads((out / "imitation.json").read_text())
+    with np.load(run / "dagger_data.npz") as data:
+        assert meta["samples"] == len(data["x"]) == 30  # 2 followers x 15 steps
+    assert meta["slot_error_floor"] == 0.02 and meta["lr_final_fraction"] == 0.1
+    assert meta["total_wall_s"] == pytest.approx(meta["dataset_wall_s"] + meta["wall_s"])
+    assert "with the DAgger run" in res.output
+    env = formation_env.parallel_env("paper-2")
+    obs, _ = env.reset(seed=0)
+    assert controllers.make_policies("distilled", env, str(out / "policy.zip"), leader="pd")["follower_1"](
+        obs["follower_1"]).shape == (4,)
+    cases = [([], "holds neither demos.json"),
+             (["--conditions", "nominal"], "a DAgger run's data is one aggregate"),
+             (["--features", "relative-leader"], "its samples are 'relative' features")]
+    for extra, message in cases:
+        folder = tmp_path if not extra else run
+        res = CliRunner().invoke(imitate_command, [*common, "--algorithm", "bc", "--dataset", str(folder), *extra,
+                                                   "--out", str(tmp_path / "bad")])
+        assert res.exit_code in (1, 2) and message in res.output, (extra, res.output)
+    (run / "dagger_data.npz").write_bytes(b"PK\x03\x04 truncated")
+    res = CliRunner().invoke(imitate_command, [*common, "--algorithm", "bc", "--dataset", str(run),
+                                               "--out", str(tmp_path / "bad")])
+    assert res.exit_code == 1 and "cannot read the DAgger run" in res.output, res.output
+    res = CliRunner().invoke(imitate_command, [*common, "--agent", "team", "--slot-error-floor", "0.02",
+                                               "--out", str(tmp_path / "bad")])
+    assert res.exit_code == 2 and "--slot-error-floor weights follower samples" in res.output, res.output
+
+
 # ------------------------------------------------------------------------------------------ registry, fine-tuning
 
 
@@ -351,6 +447,25 @@ def test_the_shipped_distilled_follower_recovers_from_random_starts_its_predeces
         trajectory = run_episode(env, policies, seed=seed)
         assert trajectory.termination_reason == "", (seed, trajectory.termination_reason)
         assert np.all(trajectory.formation_error[-1] < trajectory.formation_error[0]), seed
+
+def test_the_shipped_distilled_follower_holds_a_random_path_as_closely_as_its_weighted_fit_promises():
+    """The shipped ``distilled`` policy (a refit of the DAgger data weighted toward the slot) behind the NMPC leader on
+    the suite's ``random-path`` episode of seed 1,000,009 (40 s): final RMS formation error (last quarter) below 0.5
+    cm; it flies 0.28 cm there, the unweighted policy it replaced 1.11 cm and the paper NMPC 0.24 cm on these seeds
+    on average."""
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("casadi")
+    from baselines.metrics import episode_metrics
+    from baselines.rollout import run_episode
+    from baselines.suite import select_conditions
+
+    condition = select_conditions(["random-path"])[0]
+    env = formation_env.parallel_env("paper-2", max_cycles=800, **condition.env_options)
+    policies = controllers.make_policies("distilled", env, leader="nmpc")
+    trajectory = run_episode(env, policies, seed=1_000_009)
+    metrics = episode_metrics(trajectory, env, 1_000_009)
+    assert not metrics.crashed and metrics.final_rms < 0.005, metrics.final_rms
+
 
 # ------------------------------------------------------------------------------------------ the leader and the team
 

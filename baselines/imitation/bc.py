@@ -23,9 +23,31 @@ import numpy as np
 
 from baselines.ppo.fit import fit_policy  # noqa: F401  (the student's fit: bc.fit_policy)
 from baselines.ppo.policy import NumpyActor, save_policy
-from baselines.training.features import FollowerFeatures, LeaderFeatures
+from baselines.training.features import POS_SCALE, FollowerFeatures, LeaderFeatures
 
 META_FORMAT = 1
+SLOT_ERROR_FLOOR_MAX = 1.0
+"""Largest ``slot_error_weights`` floor [m] (beyond it every sample of a formation's size weighs the same)."""
+
+
+def slot_error_weights(x: np.ndarray, floor: float) -> np.ndarray:
+    """Per-sample weights ``1 / max(|e_in|, floor)`` of follower feature rows ``x`` (``relative`` or
+    ``relative-leader``: ``e_in``, the follower's own slot error, is their first 3 columns, scaled by ``POS_SCALE``),
+    normalised to mean 1: the squared error of a state near its slot counts more, in proportion to how small its
+    error is, down to ``floor`` [m] (0 < floor <= 1).
+
+    Why: the NMPC's actions near the slot vary by less than the unweighted student's residual there (at |e| < 1 cm
+    the labels' std is 0.0007 in thrust and 0.005 in torque, the residual 0.0009 and 0.007 on the 280k samples of the
+    shipped run), so an unweighted fit leaves a steady-state bias that sets the final error; 90 % of the samples
+    are within 5 cm, but the fit is dominated by the transients' larger actions."""
+    if not (isinstance(floor, (int, float)) and not isinstance(floor, bool) and 0.0 < floor <= SLOT_ERROR_FLOOR_MAX):
+        raise ValueError(f"slot_error_weights: floor must be in (0, {SLOT_ERROR_FLOOR_MAX}] m, got {floor!r}")
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[1] < 3:
+        raise ValueError(f"slot_error_weights: follower feature rows (N, F >= 3), got shape {x.shape}")
+    e = np.linalg.norm(x[:, 0:3].astype(np.float64), axis=1) * POS_SCALE
+    w = 1.0 / np.maximum(e, floor)
+    return w / w.mean()
 
 
 def imitation_loss(actor: Callable[[np.ndarray], np.ndarray], x: np.ndarray, y: np.ndarray) -> float:

@@ -16,11 +16,12 @@ import json
 import shlex
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import click
 
-from baselines.cli_options import check_scenario
+from baselines.cli_options import check_scenario, finite_float
 from baselines.imitation.seeds import DAGGER_SEED_BASE, DEMO_SEED_BASE, TRAINING_SEED_LIMIT
 
 
@@ -99,7 +100,8 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 @click.option("--conditions", default="nominal,random-start,random-path", show_default=True,
               help="dagger: conditions of the rollouts; bc: the dataset's conditions to use (default: all of it).")
 @click.option("--dataset", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path),
-              help="bc: a folder of `formation-env demos`.")
+              help="bc: a folder of `formation-env demos`, or a DAgger run folder of this command (its aggregated, "
+              "expert-labelled dagger_data.npz: a refit of that run's data).")
 @click.option("--iterations", type=click.IntRange(min=1), default=6, show_default=True, help="dagger: iterations.")
 @click.option("--n-envs", type=click.IntRange(min=1), default=2, show_default=True,
               help="dagger: formations per condition and iteration (one episode each).")
@@ -108,6 +110,11 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 @click.option("--max-cycles", type=click.IntRange(min=1), default=None, help="dagger: rollout episode length.")
 @click.option("--epochs", type=click.IntRange(min=1), default=20, show_default=True,
               help="Epochs of each fit (dagger: of each refit on the aggregated data).")
+@click.option("--slot-error-floor", type=finite_float(0.0, 1.0, min_open=True), default=None,
+              help="Follower students: weight each sample by 1 / max(|e|, FLOOR) [m], e its own slot error "
+              "(bc.slot_error_weights; default: unweighted).")
+@click.option("--lr-final-fraction", type=finite_float(0.0, 1.0, min_open=True), default=1.0, show_default=True,
+              help="Each fit's learning rate decays on a cosine to this fraction of it (1: constant).")
 @click.option("--net-arch", default="128,128", show_default=True, help="Hidden layer sizes of the student.")
 @click.option("--activation", type=click.Choice(["tanh", "relu", "elu"]), default="tanh", show_default=True)
 @click.option("--features", type=click.Choice(["relative", "relative-leader"]), default="relative", show_default=True,
@@ -119,7 +126,8 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
               help="dagger: stop after the iteration that passes this many seconds.")
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
 def imitate_command(expert, algorithm, agent, followers, leader, scenario, conditions, dataset, iterations, n_envs,
-                    beta, max_cycles, epochs, net_arch, activation, features, seed, time_budget, out):
+                    beta, max_cycles, epochs, slot_error_floor, lr_final_fraction, net_arch, activation, features,
+                    seed, time_budget, out):
     """Distil an expert (the NMPC) into an SB3 policy: behaviour cloning or DAgger of the followers (RUN/policy.zip),
     or DAgger of the leader (RUN/leader_policy.zip and RUN/team.json, flown by distilled-team:RUN)."""
     import torch
@@ -129,7 +137,6 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
     from baselines.imitation import bc
     from baselines.imitation import team as team_lib
     from baselines.imitation.dagger import DaggerConfig, dagger, student_features
-    from baselines.imitation.demos import follower_samples, read_config
     from baselines.suite import select_conditions
 
     torch.set_num_threads(1)
@@ -153,6 +160,9 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
     if learns_leader and features != "relative":
         raise click.UsageError(f"--features is the follower student's input; the leader's student (--agent {agent}) "
                                "uses LeaderFeatures")
+    if learns_leader and slot_error_floor is not None:
+        raise click.UsageError("--slot-error-floor weights follower samples by their slot error; the leader's student "
+                               f"(--agent {agent}) has none")
     student_agent = "leader" if learns_leader else "follower"
     follower_file = None
     if learns_leader:
@@ -175,24 +185,23 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
                       "net_arch": list(arch), "activation": activation, "features": feature_kind}
     if algorithm == "bc":
         if dataset is None:
-            raise click.UsageError("--algorithm bc needs --dataset DIR (a folder of `formation-env demos`)")
-        info = read_config(dataset)
+            raise click.UsageError("--algorithm bc needs --dataset DIR (a folder of `formation-env demos`, or a DAgger "
+                                   "run folder)")
         chosen = None if click.get_current_context().get_parameter_source("conditions").name == "DEFAULT" \
             else [c.strip() for c in conditions.split(",") if c.strip()]
-        try:
-            x, y = follower_samples(dataset, features, chosen)
-        except ValueError as exc:
-            raise click.ClickException(str(exc)) from exc
+        x, y, source = _bc_samples(dataset, features, feature_kind, chosen)
+        weights = None if slot_error_floor is None else bc.slot_error_weights(x, slot_error_floor)
         fit = bc.fit_policy(model.policy, x, y, epochs=epochs, seed=seed, log=lambda m: click.echo(m, err=True),
-                            standardize=True)
-        training.update(dataset=str(dataset), dataset_config=info["config"], samples=len(x), fit=fit,
-                        leader=info["config"]["leader"])
-        leader = info["config"]["leader"]
+                            standardize=True, sample_weight=weights, lr_final_fraction=lr_final_fraction)
+        training.update(dataset=str(dataset), samples=len(x), fit=fit, slot_error_floor=slot_error_floor,
+                        lr_final_fraction=lr_final_fraction, **source)
+        leader = source["leader"]
     else:
         cfg = DaggerConfig(scenario=scenario, conditions=tuple(c.strip() for c in conditions.split(",") if c.strip()),
                            iterations=iterations, n_envs=n_envs, beta=beta, max_cycles=max_cycles, seed=seed,
                            epochs=epochs, time_budget=time_budget, agent=student_agent,
-                           followers=followers if learns_leader else None)
+                           followers=followers if learns_leader else None, slot_error_floor=slot_error_floor,
+                           lr_final_fraction=lr_final_fraction)
         training.update(config=dict(cfg.__dict__), leader=expert if learns_leader else leader)
         if learns_leader:
             training["team"] = team_lib.write_team(out, followers, follower_file)
@@ -212,8 +221,51 @@ def imitate_command(expert, algorithm, agent, followers, leader, scenario, condi
         _write_csv(out / "dagger.csv", history)
         training["history"] = history
     training["wall_s"] = time.time() - start
+    if "dataset_wall_s" in training:  # a refit of a DAgger run: its own time and the run's
+        training["total_wall_s"] = training["dataset_wall_s"] + training["wall_s"]
     path = bc.save_student(model, policy_path, scenario, training.get("leader", leader), feature_kind, activation,
                            training, agent=student_agent)
     (out / "imitation.json").write_text(json.dumps(training, indent=1, default=float))
     name = f"distilled-team:{out}" if learns_leader else f"distilled:{path}"
-    click.echo(f"policy: {path} ({training['wall_s']:.0f} s); evaluate with --controllers {name}")
+    total = f", {training['total_wall_s']:.0f} s with the DAgger run" if "total_wall_s" in training else ""
+    click.echo(f"policy: {path} ({training['wall_s']:.0f} s{total}); evaluate with --controllers {name}")
+
+
+def _bc_samples(dataset: Path, features, feature_kind: str, conditions: list[str] | None) -> tuple:
+    """BC's ``(x, y, provenance)`` from a demonstration folder (the features of its observations) or from a DAgger
+    run folder of ``imitate`` (its aggregated ``dagger_data.npz``, whose features must be the student's)."""
+    import numpy as np
+
+    from baselines.imitation.demos import CONFIG_NAME, follower_samples, read_config
+
+    if (dataset / CONFIG_NAME).exists():
+        info = read_config(dataset)
+        try:
+            x, y = follower_samples(dataset, features, conditions)
+        except ValueError as exc:
+            raise click.ClickException(str(exc)) from exc
+        return x, y, {"dataset_config": info["config"], "leader": info["config"]["leader"]}
+    run_file, data_file = dataset / "imitation.json", dataset / "dagger_data.npz"
+    if not (run_file.exists() and data_file.exists()):
+        raise click.BadParameter(f"{dataset} holds neither {CONFIG_NAME} (`formation-env demos`) nor imitation.json "
+                                 "and dagger_data.npz (a DAgger run of `formation-env imitate`)",
+                                 param_hint="--dataset")
+    if conditions is not None:
+        raise click.UsageError("--conditions selects a demonstration folder's conditions; a DAgger run's data is "
+                               "one aggregate (use all of it)")
+    try:
+        run = json.loads(run_file.read_text())
+        with np.load(data_file) as data:
+            x, y = np.asarray(data["x"]), np.asarray(data["y"])
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+        raise click.ClickException(f"{dataset}: cannot read the DAgger run ({type(exc).__name__}: {exc})") from exc
+    if run.get("algorithm") != "dagger" or run.get("agent", "follower") != "follower":
+        raise click.ClickException(f"{dataset}: not a follower DAgger run (algorithm {run.get('algorithm')!r}, "
+                                   f"agent {run.get('agent')!r})")
+    if run.get("features", "relative") != feature_kind or x.ndim != 2 or x.shape[1] != features.size:
+        raise click.ClickException(f"{dataset}: its samples are {run.get('features', 'relative')!r} features of "
+                                   f"shape {x.shape}; the student's are {feature_kind!r} ({features.size})")
+    if y.shape != (len(x), 4) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise click.ClickException(f"{dataset}: labels of shape {y.shape} for {len(x)} samples, or non-finite values")
+    return x, y, {"dataset_run": run.get("command"), "dataset_wall_s": float(run.get("wall_s", 0.0)),
+                  "leader": run.get("leader", "nmpc")}

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.imitation.bc import fit_policy, numpy_actor
+from baselines.imitation.bc import fit_policy, numpy_actor, slot_error_weights
 from baselines.imitation.seeds import DAGGER_SEED_BASE, check_training_seeds
 from baselines.training.features import FollowerFeatures, LeaderFeatures
 
@@ -63,6 +63,9 @@ class DaggerConfig:
         agent: ``"follower"`` (the shared follower policy learns) or ``"leader"`` (the leader learns).
         followers: ``agent="leader"``: the controller flying the followers, ``name`` or ``name:PATH`` of the registry
             (None: the expert's followers).
+        slot_error_floor: [m] weight each sample of a follower refit by ``bc.slot_error_weights`` with this floor
+            (None: unweighted).
+        lr_final_fraction: each refit's learning rate decays on a cosine to this fraction (1: constant).
     """
 
     scenario: str = "paper-2"
@@ -79,6 +82,8 @@ class DaggerConfig:
     time_budget: float | None = None
     agent: str = "follower"
     followers: str | None = None
+    slot_error_floor: float | None = None
+    lr_final_fraction: float = 1.0
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
@@ -92,6 +97,13 @@ class DaggerConfig:
                 raise ValueError(f"DaggerConfig.{name} must be an integer >= 1, got {value!r}")
         if not 0.0 <= float(self.beta) <= 1.0:
             raise ValueError(f"DaggerConfig.beta must be in [0, 1], got {self.beta!r}")
+        if self.slot_error_floor is not None:
+            if self.agent != "follower":
+                raise ValueError("DaggerConfig.slot_error_floor weights follower samples (their slot error); the "
+                                 f"leader's student has none, got agent={self.agent!r}")
+            slot_error_weights(np.zeros((1, 3)), self.slot_error_floor)  # the floor's check
+        if not 0.0 < float(self.lr_final_fraction) <= 1.0:
+            raise ValueError(f"DaggerConfig.lr_final_fraction must be in (0, 1], got {self.lr_final_fraction!r}")
         if self.n_envs > 1_000:
             raise ValueError(f"DaggerConfig.n_envs must be <= 1000 (seed layout), got {self.n_envs}")
         object.__setattr__(self, "conditions", tuple(self.conditions))
@@ -302,9 +314,10 @@ def dagger(cfg: DaggerConfig, model: Any, expert: str | PolicyFactory = "nmpc", 
             epochs = max(cfg.epochs, -(-cfg.min_updates // -(-len(all_x) // cfg.batch_size)))
             if data_path is not None:
                 save_data(data_path, all_x, all_y)
+            weights = None if cfg.slot_error_floor is None else slot_error_weights(all_x, cfg.slot_error_floor)
             fit = fit_policy(model.policy, all_x, all_y, epochs=epochs,
                              batch_size=cfg.batch_size, learning_rate=cfg.learning_rate, seed=cfg.seed + i, log=None,
-                             standardize=True)
+                             standardize=True, sample_weight=weights, lr_final_fraction=cfg.lr_final_fraction)
             row = {"iteration": i, "beta": beta, "epochs": epochs, "new_samples": len(x),
                    "samples": int(sum(len(a) for a in data_x)),
                    "episodes": len(envs) * cfg.n_envs, "crashes": crashes, "steps": steps,
