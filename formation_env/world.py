@@ -170,7 +170,7 @@ TASK_FIELDS = (
     ("max_cycles", "the episode's length [steps]"),
 )
 """The kernels' constants of one world (name, meaning), in the order of their ``task`` tuple
-(``FormationWorld._task``, built once per world from ``_task_values``)."""
+(``FormationWorld._task``, built once per world by ``_task_tuple``)."""
 _ARENA_INDEX = {name: i for i, name in enumerate(ARENA_FIELDS)}
 (_LIMIT, _PARAM, _HISTORY, _APPLIED, _GAIN, _FORCE, _TRUE_U, _STATES, _CHI_HAT, _RECEIVED, _AGE, _U, _U_HOVER,
  _U_SCALE, _V_MAX, _WEIGHTS, _BOUNDS) = (
