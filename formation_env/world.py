@@ -248,6 +248,7 @@ class FormationWorld:
             self._cover_reference(0, scenario.horizon)
         else:  # one full table per formation, drawn at each reset (formation_env.paths)
             self._table = np.zeros((b, self._reference.n_steps, 3))
+            self._reference_args = (self._table, self._table_start)  # the kernels' ``reference``
         self._start_sampler = config.start_sampler or scenario.initial_conditions
         self._init_plant(config, b, m)
         self.builder = ObservationBuilder(m, scenario.horizon, config.include_position, self._chi_hat_FL,
@@ -264,8 +265,8 @@ class FormationWorld:
         self.received = np.zeros((b, m, MESSAGE_DIM))
         self.age = np.zeros((b, m))
         self._u = np.zeros((b, m + 1, act.ACTION_DIM))
-        self._zero_range = np.zeros((b, 2, m))  # noise-free measurement noise (leader's, followers')
-        self._zero_bearing = np.zeros((b, 2, m, 3))
+        # noise-free measurement noise (range, bearing; the leader's, then the followers')
+        self._zero_noise = (np.zeros((b, 2, m)), np.zeros((b, 2, m, 3)))
         self._no_loss = np.ones((b, 0), dtype=np.bool_)
         self._all_rows = np.arange(b)
         self._bounds = STATE_BOUNDS
@@ -339,6 +340,7 @@ class FormationWorld:
         kernels read ``table[b]`` for formation b, or ``table[0]`` for all when it holds one (the scenario's)."""
         rows, self._table_start = self._reference.cover(lo, hi)
         self._table = rows[None]
+        self._reference_args = (self._table, self._table_start)  # the kernels' ``reference``
 
     def _chunked_reference(self) -> bool:
         return self._path is None and self._table.shape[1] < self._reference.n_steps
@@ -347,9 +349,9 @@ class FormationWorld:
 
     def _allocate_outputs(self, alloc=np.zeros) -> None:
         """New output arrays (``alloc``: ``np.empty`` where the next kernel writes every entry)."""
-        for name, shape, dtype in self._output_layout:  # OUTPUT_ARRAYS, shapes computed once (``shape_of``)
-            setattr(self, name, alloc(shape, dtype=dtype))
-        self._outputs = tuple(getattr(self, name) for name in OUTPUT_FIELDS)  # the kernels' ``outputs``
+        # OUTPUT_ARRAYS, shapes computed once (``shape_of``); the tuple is the kernels' ``outputs``
+        self._outputs = outputs = tuple([alloc(shape, dtype=dtype) for _, shape, dtype in self._output_layout])
+        self.__dict__.update(zip(OUTPUT_FIELDS, outputs))
 
     def shape_of(self, array: WorldArray) -> tuple[int, ...]:
         """The shape of a declared array (``WORLD_ARRAYS``) in this world."""
@@ -404,12 +406,12 @@ class FormationWorld:
         self._u[rows] = self.u_hover
         if fresh_outputs and not self.reuse_outputs:
             self._allocate_outputs()
-        range_noise, bearing_noise = self._draw_noise(rows)
+        noise = self._draw_noise(rows)
         parallel = self.parallel and len(rows) >= PARALLEL_MIN_FORMATIONS
         if parallel:
             _prepare_threads()
         kernel = _observe_parallel if parallel else _observe_serial
-        kernel(_n_chunks(len(rows), parallel), rows, *self._kernel_inputs(range_noise, bearing_noise))
+        kernel(_n_chunks(len(rows), parallel), rows, *self._kernel_inputs(noise))
 
     def _sample_starts(self, rngs: list) -> np.ndarray:
         """Start states from each generator (the default sampler batched; any other one formation by one)."""
@@ -478,7 +480,7 @@ class FormationWorld:
         if self._chunked_reference():  # a chunked table (very long episodes)
             self._cover_reference(int(self.k.min()) + 1, int(self.k.max()) + 1 + self.scenario.horizon)
         got = self._draw_deliveries(rows)
-        range_noise, bearing_noise = self._draw_noise(rows)
+        noise = self._draw_noise(rows)
         if self.plant.wind_gust_std > 0.0:
             for b in rows.tolist():
                 self.plant.step_gusts(self._gusts[b], self._gust_decay, self.rngs[b])
@@ -490,7 +492,7 @@ class FormationWorld:
             _prepare_threads()
         kernel = _STEP_KERNELS[parallel, self._plant_on]
         return kernel(_n_chunks(self.n_formations, parallel), np.ascontiguousarray(actions, dtype=np.float64), got,
-                      *self._kernel_inputs(range_noise, bearing_noise))
+                      *self._kernel_inputs(noise))
 
     # ------------------------------------------------------------------ random draws (each formation's generator)
 
@@ -506,7 +508,7 @@ class FormationWorld:
     def _draw_noise(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sensing noise per formation: the leader's measurement (range, bearing), then the followers' (eq. 6)."""
         if not self._noise.enabled:
-            return self._zero_range, self._zero_bearing
+            return self._zero_noise
         m = self.n_followers
         range_noise = np.zeros((self.n_formations, 2, m))
         bearing_noise = np.zeros((self.n_formations, 2, m, 3))
@@ -531,14 +533,13 @@ class FormationWorld:
             raise AssertionError(f"FormationWorld._task_tuple: {sorted(values)} are not TASK_FIELDS {sorted(names)}")
         return tuple(values[name] for name in names)
 
-    def _kernel_inputs(self, range_noise: np.ndarray, bearing_noise: np.ndarray) -> tuple:
+    def _kernel_inputs(self, noise: tuple[np.ndarray, np.ndarray]) -> tuple:
         """What both kernels take after their own first arguments: the arena and its layout, the ``state`` tuple
         (``KERNEL_FIELDS``), the ``outputs`` tuple (``OUTPUT_FIELDS``), ``task`` (``TASK_FIELDS``), the reference
         (table, its first step) and this step's sensing noise (range, bearing). Every tuple is read from its
         declaration (``_state`` once per world, ``_outputs`` with each allocation), so a declared array is what the
         kernels see."""
-        return (self._arena, self._layout, self._state, self._outputs, self._task, (self._table, self._table_start),
-                (range_noise, bearing_noise))
+        return self._arena, self._layout, self._state, self._outputs, self._task, self._reference_args, noise
 
 
 # --------------------------------------------------------------------------------------------- compiled kernels

@@ -123,8 +123,8 @@ def test_the_kernels_inputs_are_read_from_the_declarations():
     world = FormationWorld(scenario, 2, formation_env.EnvConfig(message_delay=2, motor_lag=0.03), 30)
     world.reset_formations(np.arange(2))
     noise = (np.zeros((2, 2, 2)), np.zeros((2, 2, 2, 3)))
-    arena, layout, state, outputs, task, reference, got_noise = world._kernel_inputs(*noise)
-    assert arena is world._arena and layout is world._layout and got_noise == noise
+    arena, layout, state, outputs, task, reference, got_noise = world._kernel_inputs(noise)
+    assert arena is world._arena and layout is world._layout and got_noise is noise
     assert all(a is getattr(world, name) for a, name in zip(state, KERNEL_FIELDS, strict=True))
     assert all(a is getattr(world, name) for a, name in zip(outputs, OUTPUT_FIELDS, strict=True))
     assert reference[0] is world._table and reference[1] == world._table_start
