@@ -340,8 +340,8 @@ def test_bc_refits_a_dagger_runs_data_and_refuses_what_it_cannot_read(tmp_path):
                                                "--conditions", "nominal", "--out", str(run)])
     assert res.exit_code == 0, res.output
     out = tmp_path / "refit"
-    res = CliRunner().invoke(imitate_command, [*common, "--algorithm", "bc", "--dataset", str(run),
-                                               "--slot-error-floor", "0.02", "--lr-final-fraction", "0.1",
+    refit = [*common, "--algorithm", "bc", "--dataset", str(run), "--epochs", "5"]  # 5 Adam steps (1 is sign-like)
+    res = CliRunner().invoke(imitate_command, [*refit, "--slot-error-floor", "0.02", "--lr-final-fraction", "0.1",
                                                "--out", str(out)])
     assert res.exit_code == 0, res.output
     meta = json.loads((out / "imitation.json").read_text())
@@ -350,10 +350,15 @@ def test_bc_refits_a_dagger_runs_data_and_refuses_what_it_cannot_read(tmp_path):
     assert meta["slot_error_floor"] == 0.02 and meta["lr_final_fraction"] == 0.1
     assert meta["total_wall_s"] == pytest.approx(meta["dataset_wall_s"] + meta["wall_s"])
     assert "with the DAgger run" in res.output
+    plain = tmp_path / "refit-plain"  # the same refit unweighted: another policy (the weights reach the fit)
+    res = CliRunner().invoke(imitate_command, [*refit, "--lr-final-fraction", "0.1", "--out", str(plain)])
+    assert res.exit_code == 0, res.output
     env = formation_env.parallel_env("paper-2")
     obs, _ = env.reset(seed=0)
-    assert controllers.make_policies("distilled", env, str(out / "policy.zip"), leader="pd")["follower_1"](
-        obs["follower_1"]).shape == (4,)
+    weighted, unweighted = (controllers.make_policies("distilled", env, str(d / "policy.zip"),
+                                                      leader="pd")["follower_1"] for d in (out, plain))
+    assert weighted(obs["follower_1"]).shape == (4,)
+    assert not np.array_equal(weighted(obs["follower_1"]), unweighted(obs["follower_1"]))
     cases = [([], "holds neither demos.json"),
              (["--conditions", "nominal"], "a DAgger run's data is one aggregate"),
              (["--features", "relative-leader"], "its samples are 'relative' features")]
