@@ -327,6 +327,19 @@ def test_slot_error_weights_favour_the_states_near_the_slot():
         dagger.DaggerConfig(agent="leader", slot_error_floor=0.02)
 
 
+def test_dagger_refits_with_the_slot_error_weights_when_asked():
+    """``DaggerConfig.slot_error_floor`` reaches every refit: the same run with it ends in another student."""
+    features = FollowerFeatures(formation_env.parallel_env("paper-2").observation_layout("follower_1"))
+    actions = []
+    for floor in (None, 0.02):
+        model = bc.make_student(features, (16,), seed=0)
+        cfg = dagger.DaggerConfig(conditions=("nominal",), iterations=2, n_envs=1, max_cycles=10, epochs=1,
+                                  min_updates=5, batch_size=16, slot_error_floor=floor)
+        dagger.dagger(cfg, model, expert=_toy_expert, leader="hover", log=lambda *_: None)
+        actions.append(bc.numpy_actor(model)(np.zeros((1, features.size), np.float32)))
+    assert not np.array_equal(actions[0], actions[1])
+
+
 def test_bc_refits_a_dagger_runs_data_and_refuses_what_it_cannot_read(tmp_path):
     """``imitate --algorithm bc --dataset RUN`` refits a DAgger run's aggregate (weighted, decayed), states the
     run's and its own time, and names what is wrong with a folder it cannot use."""
