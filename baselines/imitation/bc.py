@@ -30,6 +30,12 @@ SLOT_ERROR_FLOOR_MAX = 1.0
 """Largest ``slot_error_weights`` floor [m] (beyond it every sample of a formation's size weighs the same)."""
 
 
+def check_slot_error_floor(floor: float) -> None:
+    """``ValueError`` unless ``floor`` is a number in (0, ``SLOT_ERROR_FLOOR_MAX``] [m] (``slot_error_weights``)."""
+    if not (isinstance(floor, (int, float)) and not isinstance(floor, bool) and 0.0 < floor <= SLOT_ERROR_FLOOR_MAX):
+        raise ValueError(f"slot_error_weights: floor must be in (0, {SLOT_ERROR_FLOOR_MAX}] m, got {floor!r}")
+
+
 def slot_error_weights(x: np.ndarray, floor: float) -> np.ndarray:
     """Per-sample weights ``1 / max(|e_in|, floor)`` of follower feature rows ``x`` (``relative`` or
     ``relative-leader``: ``e_in``, the follower's own slot error, is their first 3 columns, scaled by ``POS_SCALE``),
@@ -40,8 +46,7 @@ def slot_error_weights(x: np.ndarray, floor: float) -> np.ndarray:
     the labels' std is 0.0007 in thrust and 0.005 in torque, the residual 0.0009 and 0.007 on the 280k samples of the
     shipped run), so an unweighted fit leaves a steady-state bias that sets the final error; 90 % of the samples
     are within 5 cm, but the fit is dominated by the transients' larger actions."""
-    if not (isinstance(floor, (int, float)) and not isinstance(floor, bool) and 0.0 < floor <= SLOT_ERROR_FLOOR_MAX):
-        raise ValueError(f"slot_error_weights: floor must be in (0, {SLOT_ERROR_FLOOR_MAX}] m, got {floor!r}")
+    check_slot_error_floor(floor)
     x = np.asarray(x)
     if x.ndim != 2 or x.shape[1] < 3:
         raise ValueError(f"slot_error_weights: follower feature rows (N, F >= 3), got shape {x.shape}")

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.imitation.bc import fit_policy, numpy_actor, slot_error_weights
+from baselines.imitation.bc import check_slot_error_floor, fit_policy, numpy_actor, slot_error_weights
 from baselines.imitation.seeds import DAGGER_SEED_BASE, check_training_seeds
 from baselines.training.features import FollowerFeatures, LeaderFeatures
 
@@ -101,7 +101,7 @@ class DaggerConfig:
             if self.agent != "follower":
                 raise ValueError("DaggerConfig.slot_error_floor weights follower samples (their slot error); the "
                                  f"leader's student has none, got agent={self.agent!r}")
-            slot_error_weights(np.zeros((1, 3)), self.slot_error_floor)  # the floor's check
+            check_slot_error_floor(self.slot_error_floor)
         if not 0.0 < float(self.lr_final_fraction) <= 1.0:
             raise ValueError(f"DaggerConfig.lr_final_fraction must be in (0, 1], got {self.lr_final_fraction!r}")
         if self.n_envs > 1_000:
